@@ -9,9 +9,10 @@ and the actuator forces solve J^T tau = u by damped least squares, because the n
 pure pitch) is singular: there the moment about the weak axis cannot be produced at all, and the limb
 forces would grow without bound near it. Forces are then clipped to the actuator's limit.
 
-That law assumes force-source actuators, and in air it cannot hold a roll (docs/mechanism.md section 4).
-The second half of this module models the L16 as it is, a self-locking lead-screw servo: a prefiltered
-(minimum-jerk) reference, a limb-length servo and the screws of sim.dynamics.lead_screw_step.
+Both the paper's force-source idealisation and the L16 as it is (a self-locking lead-screw servo, the
+second half of this module) follow the same prefiltered set-point: minimum-jerk segments that keep the
+limbs at or below 16 mm/s, turn slowly about the singular body axis, and take a roll by way of a turn
+about the body axis (docs/mechanism.md section 4).
 """
 
 from __future__ import annotations
@@ -117,64 +118,6 @@ class PDRun:
 AXES = {"roll": 0, "pitch": 1, "yaw": 2}
 
 
-def _desired(
-    axes: tuple[str, ...], t: FloatArray, target_rad: float, ramp_s: float
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """rpy_d (n, m, 3), R_d (n, m, 3, 3), omega_d (n, m, 3) for m runs."""
-    ramp, ramp_rate = quintic_ramp(t, ramp_s)
-    rpy_d = np.zeros((t.size, len(axes), 3))
-    rate_d = np.zeros_like(rpy_d)
-    for j, axis in enumerate(axes):
-        rpy_d[:, j, AXES[axis]] = target_rad * ramp
-        rate_d[:, j, AXES[axis]] = target_rad * ramp_rate
-    omega_d = np.einsum("nmij,nmj->nmi", rpy_rates_to_omega_matrix(rpy_d), rate_d)
-    return rpy_d, rpy_to_matrix(rpy_d), omega_d
-
-
-def simulate_pd_steps(
-    geometry: Geometry,
-    params: InertialParams,
-    axes: tuple[str, ...] = ("roll", "pitch", "yaw"),
-    *,
-    target_rad: float = math.radians(30),
-    ramp_s: float = 2.5,
-    duration_s: float = 4.0,
-    dt_s: float = 1e-3,
-    gains: PDGains | None = None,
-) -> list[PDRun]:
-    """Fig. 15: from neutral to ``target_rad`` about each axis (one run per axis, simulated together).
-
-    The set-point follows a quintic ramp of ``ramp_s`` (a true step would ask the limbs for far more
-    than the L16's 32 mm/s) and is then held. RK4 at ``dt_s``, forces held over each step.
-    """
-    for axis in axes:
-        if axis not in AXES:
-            raise ValueError(f"axis must be one of {sorted(AXES)}, got {axis!r}")
-    gains = gains or PDGains.critically_damped(geometry, params)
-    n, m = int(round(duration_s / dt_s)) + 1, len(axes)
-    t = np.arange(n) * dt_s
-    rpy_d, R_d, omega_d = _desired(axes, t, target_rad, ramp_s)
-    q = np.tile(rpy_to_quat_wxyz(np.zeros(3)), (m, 1))
-    omega = np.zeros((m, 3))
-    Rs = np.zeros((n, m, 3, 3))
-    force = np.zeros((n, m, 3))
-    for k in range(n):
-        R = quat_wxyz_to_matrix(q)
-        tau, _ = pd_gravity_forces(geometry, params, gains, R, omega, R_d[k], omega_d[k])
-        Rs[k], force[k] = R, tau
-        if k + 1 < n:
-            q, omega = rk4_step(geometry, params, q, omega, tau, dt_s)
-    err = np.linalg.norm(orientation_error_rad(R_d, Rs), axis=-1)
-    rpy = matrix_to_rpy(Rs)
-    length = limb_lengths_m(geometry, Rs)
-    runs = []
-    for j, axis in enumerate(axes):
-        run = PDRun(axis, t, rpy_d[:, j], rpy[:, j], err[:, j], force[:, j], length[:, j])
-        run.summary = _summary(run, dt_s)
-        runs.append(run)
-    return runs
-
-
 def _summary(run: PDRun, dt_s: float) -> dict[str, float]:
     speed = np.abs(np.diff(run.length_m, axis=0)) / dt_s
     return {
@@ -186,21 +129,16 @@ def _summary(run: PDRun, dt_s: float) -> dict[str, float]:
     }
 
 
-# ------------------------------------------------------------- the L16 as it is: a self-locking servo
-#
-# The force-source PD above is the paper's idealisation, and in air it cannot hold a roll: the limbs
-# must push ~25 N each to carry the fin, and that compressive preload gives the weak (twist) axis a
-# negative stiffness of ~-0.4 N m/rad that no force within 50 N can beat near neutral (docs §4). The
-# L16 is a DC motor on a self-locking lead screw: the rod follows the motor's speed and a load below
-# the 31 N back-drive force cannot move it. So the real loop is a limb-length servo, and the screws
-# (sim.dynamics.lead_screw_step) carry gravity.
+# ------------------------------------------------------------------------- the shaped set-point
 
 L16_STALL_N = 100.0  # straight motor line through (0 N, 32 mm/s) and the peak-power point (50 N, 16 mm/s)
 L16_PEAK_POWER_SPEED_M_S = 0.016  # the full 50 N is still available at this speed
 MIN_SEGMENT_S = 0.3
-# Near the singular neutral the screws can exert almost no moment about the body axis (sqrt(3) 50 N
-# sigma_min), so a turn must not also demand a large angular acceleration: mean rate <= 15 deg/s.
-MAX_MEAN_RATE_RAD_S = math.radians(15.0)
+MAX_MEAN_RATE_RAD_S = math.radians(15.0)  # roll and pitch: mean rate of a segment
+# About the body axis (yaw) the limbs can exert almost no moment near the singular neutral (sqrt(3) F
+# sigma_min, sigma_min -> 0). At 15 deg/s the turn out of neutral saturates the force PD at 50 N and
+# back-drives the screws; at 7.5 deg/s neither happens (tests/test_dynamics.py checks both).
+MAX_SPIN_RATE_RAD_S = math.radians(7.5)
 
 
 def l16_speed_limit_m_s(load_n: ArrayLike) -> FloatArray:
@@ -251,15 +189,17 @@ def prefiltered_reference(
     for a, b in itertools.pairwise(wp):
         _, R_d, omega_d = Reference(np.stack([a, b]), np.array([1.0])).sample(t)
         peak = float(np.abs(np.einsum("nij,nj->ni", jacobian(geometry, R_d), omega_d)).max())
-        turn = float(np.abs(b - a).max()) / MAX_MEAN_RATE_RAD_S
-        durations.append(max(MIN_SEGMENT_S, turn, peak / speed_m_s))
+        turn = float(np.abs(b - a)[:2].max()) / MAX_MEAN_RATE_RAD_S
+        spin = abs(float(b[2] - a[2])) / MAX_SPIN_RATE_RAD_S
+        durations.append(max(MIN_SEGMENT_S, turn, spin, peak / speed_m_s))
     return Reference(wp, np.array(durations))
 
 
-# Roll leaves the singular neutral pose, where two FK branches cross. Pure roll lands on the branch
-# where the limbs pull (~22 N) and the fin is twisted +3.7 deg at 30 deg; turning about the body axis
-# first (-20 deg; sigma_min >= 3.5 mm/rad while rolling there) brings it to the untwisted branch
-# (docs/mechanism.md section 4).
+# A pure roll of the vertical fin in air leaves neutral along a path where J's smallest singular value
+# is ~0 (0.018 mm/rad at 2 deg) while gravity already twists the fin about the body axis: the force PD
+# saturates and the twist runs away, and the screws land on the branch where the limbs pull (~22 N) and
+# the fin is twisted +3.7 deg. Turning about the body axis first (-20 deg; sigma_min >= 3.5 mm/rad while
+# rolling there) avoids both (docs/mechanism.md section 4).
 ROLL_DETOUR_YAW_RAD = math.radians(-20.0)
 
 
@@ -273,6 +213,72 @@ def fig15_waypoints_rad(axis: str, target_rad: float = math.radians(30), detour:
         return np.stack([np.zeros(3), goal])
     yaw = ROLL_DETOUR_YAW_RAD * math.copysign(1.0, target_rad)
     return np.array([[0.0, 0.0, 0.0], [0.0, 0.0, yaw], [target_rad, 0.0, yaw], [target_rad, 0.0, 0.0]])
+
+
+def fig15_reference(
+    geometry: Geometry, axis: str, target_rad: float = math.radians(30), detour: bool = True
+) -> Reference:
+    """The shaped Fig. 15 step about ``axis`` that both controllers follow."""
+    return prefiltered_reference(geometry, fig15_waypoints_rad(axis, target_rad, detour))
+
+
+# ------------------------------------------------------- the paper's law, force-source actuators
+
+
+def simulate_pd_steps(
+    geometry: Geometry,
+    params: InertialParams,
+    axes: tuple[str, ...] = ("roll", "pitch", "yaw"),
+    *,
+    target_rad: float = math.radians(30),
+    hold_s: float = 1.5,
+    dt_s: float = 1e-3,
+    detour: bool = True,
+    gains: PDGains | None = None,
+) -> list[PDRun]:
+    """Fig. 15 with the paper's PD + gravity compensation and force-source actuators.
+
+    One run per axis, simulated together as a batch: each follows its shaped reference
+    (``fig15_reference``) and then holds it, all for the longest reference plus ``hold_s``. RK4 at
+    ``dt_s``, forces held over each step and clipped at the L16's 50 N.
+    """
+    for axis in axes:
+        if axis not in AXES:
+            raise ValueError(f"axis must be one of {sorted(AXES)}, got {axis!r}")
+    gains = gains or PDGains.critically_damped(geometry, params)
+    refs = [fig15_reference(geometry, axis, target_rad, detour) for axis in axes]
+    n, m = round((max(r.duration_s for r in refs) + hold_s) / dt_s) + 1, len(axes)
+    t = np.arange(n) * dt_s
+    sampled = [r.sample(t) for r in refs]  # a reference holds its last waypoint after its end
+    rpy_d, R_d, omega_d = (np.stack([s[i] for s in sampled], axis=1) for i in range(3))
+    q = np.tile(rpy_to_quat_wxyz(np.zeros(3)), (m, 1))
+    omega = np.zeros((m, 3))
+    Rs = np.zeros((n, m, 3, 3))
+    force = np.zeros((n, m, 3))
+    for k in range(n):
+        R = quat_wxyz_to_matrix(q)
+        tau, _ = pd_gravity_forces(geometry, params, gains, R, omega, R_d[k], omega_d[k])
+        Rs[k], force[k] = R, tau
+        if k + 1 < n:
+            q, omega = rk4_step(geometry, params, q, omega, tau, dt_s)
+    err = np.linalg.norm(orientation_error_rad(R_d, Rs), axis=-1)
+    rpy = matrix_to_rpy(Rs)
+    length = limb_lengths_m(geometry, Rs)
+    runs = []
+    for j, (axis, ref) in enumerate(zip(axes, refs, strict=True)):
+        run = PDRun(axis, t, rpy_d[:, j], rpy[:, j], err[:, j], force[:, j], length[:, j])
+        run.summary = _summary(run, dt_s)
+        run.summary["prefilter_s"] = ref.duration_s
+        run.summary["saturated_steps"] = float(np.count_nonzero(np.abs(force[:, j]) >= gains.force_limit_n))
+        runs.append(run)
+    return runs
+
+
+# ------------------------------------------------------------- the L16 as it is: a self-locking servo
+#
+# The L16 is a DC motor on a self-locking lead screw: the rod follows the motor's speed and a load below
+# the 31 N back-drive force cannot move it. So the real loop is a limb-length servo, and the screws
+# (sim.dynamics.lead_screw_step) carry gravity.
 
 
 @dataclass(frozen=True)
@@ -301,7 +307,7 @@ def simulate_l16_steps(
     """Fig. 15 with the L16s as self-locking servos: prefiltered reference, length servo, screws."""
     runs = []
     for axis in axes:
-        ref = prefiltered_reference(geometry, fig15_waypoints_rad(axis, target_rad, detour))
+        ref = fig15_reference(geometry, axis, target_rad, detour)
         runs.append(_simulate_l16(geometry, params, axis, ref, hold_s, dt_s, gains, screw))
     return runs
 

@@ -172,65 +172,71 @@ def experiment_pd(
     geometry: Geometry,
     params: InertialParams | None = None,
     dt_s: float = 1e-3,
-    duration_s: float = 4.0,
-    ramp_s: float = 2.5,
+    hold_s: float = 1.5,
 ) -> ExperimentResult:
-    """Fig. 15: 30 deg in roll, pitch and yaw (one run each), twice: the paper's PD + gravity
-    compensation with force-source actuators, and the L16s as self-locking servos (section 4)."""
+    """Fig. 15: 30 deg in roll, pitch and yaw (one run each), twice on the same shaped set-point: the
+    paper's PD + gravity compensation with force-source actuators, and the L16s as self-locking servos
+    (docs/mechanism.md section 4)."""
     params = params or InertialParams.from_parts()
-    l16 = simulate_l16_steps(geometry, params, dt_s=dt_s)
-    n = max(max(r.t_s.size for r in l16), round(duration_s / dt_s) + 1)
-    runs = simulate_pd_steps(geometry, params, dt_s=dt_s, duration_s=(n - 1) * dt_s, ramp_s=ramp_s)
-    cols: dict[str, FloatArray] = {"t_s": runs[0].t_s}
     g = params.gravity_m_s2
+    runs = simulate_pd_steps(geometry, params, dt_s=dt_s, hold_s=hold_s)
+    l16 = simulate_l16_steps(geometry, params, dt_s=dt_s, hold_s=hold_s)
+    n = max(run.t_s.size for run in [*runs, *l16])
+    t = np.arange(n) * dt_s
     summary = [
         (
-            f"PD + gravity compensation, force-source actuators, 30 deg set-points (quintic ramp "
-            f"{ramp_s:.1f} s), RK4 at {1 / dt_s:.0f} Hz, forces clipped at {L16_MAX_FORCE_N:.0f} N, "
-            f"gravity in {{A}} ({g[0]:g}, {g[1]:g}, {g[2]:g}) m/s^2"
+            f"PD + gravity compensation (Fig. 14), force-source actuators clipped at {L16_MAX_FORCE_N:.0f} N, "
+            f"RK4 at {1 / dt_s:.0f} Hz, gravity in {{A}} ({g[0]:g}, {g[1]:g}, {g[2]:g}) m/s^2; set-point: "
+            "minimum-jerk segments at <= 16 mm/s per limb and <= 7.5 deg/s about the body axis, "
+            "roll by way of a -20 deg turn about the body axis:"
         )
     ]
-    plots = []
+    cols: dict[str, FloatArray] = {"t_s": t}
+    cols.update(_run_columns(runs, "", n))
     for run in runs:
-        j = ("roll", "pitch", "yaw").index(run.axis)
-        cols[f"{run.axis}_desired_deg"] = np.degrees(run.rpy_desired_rad[:, j])
-        cols[f"{run.axis}_actual_deg"] = np.degrees(run.rpy_rad[:, j])
-        cols[f"{run.axis}_error_deg"] = np.degrees(run.error_rad)
-        for i in range(3):
-            cols[f"{run.axis}_force{i + 1}_n"] = run.force_n[:, i]
         s = run.summary
         summary.append(
             f"{run.axis}: max error {s['max_error_deg']:.3f} deg, final {s['final_error_deg']:.4f} deg, "
-            f"RMS {s['rms_error_deg']:.3f} deg, peak force {s['peak_force_n']:.1f} N, "
+            f"RMS {s['rms_error_deg']:.3f} deg, set-point {s['prefilter_s']:.2f} s, "
+            f"peak force {s['peak_force_n']:.1f} N ({s['saturated_steps']:.0f} steps at the limit), "
             f"peak limb speed {s['peak_limb_speed_m_s'] * 1e3:.1f} mm/s"
         )
-        plots.append((f"{run.axis}", "angle (deg)", [f"{run.axis}_desired_deg", f"{run.axis}_actual_deg"]))
     summary.append(
-        "L16 servo (self-locking screws: 50 N drive, 31 N back-drive; limb-length servo; minimum-jerk "
-        "prefilter at 16 mm/s; roll by way of a -20 deg turn about the body axis), semi-implicit Euler:"
+        "L16 servo (self-locking screws: 50 N drive, 31 N back-drive; limb-length servo on the same "
+        "set-point), semi-implicit Euler:"
     )
-    cols.update(_l16_columns(l16, n, summary))
-    res = ExperimentResult("experiment_pd", "Fig. 15: PD with gravity compensation", cols, [], summary, plots)
-    res.plots.append(("errors", "tracking error (deg)", [f"{a}_error_deg" for a in ("roll", "pitch", "yaw")]))
-    res.plots.append(("l16", "angle (deg)", [f"l16_{a}_actual_deg" for a in ("roll", "pitch", "yaw")]))
-    return res
+    cols.update(_run_columns(l16, "l16_", n))
+    summary.extend(_l16_lines(l16))
+    plots = [(run.axis, "angle (deg)", [f"{run.axis}_desired_deg", f"{run.axis}_actual_deg"]) for run in runs]
+    plots.append(("errors", "tracking error (deg)", [f"{a}_error_deg" for a in ("roll", "pitch", "yaw")]))
+    plots.append(("l16", "angle (deg)", [f"l16_{a}_actual_deg" for a in ("roll", "pitch", "yaw")]))
+    return ExperimentResult(
+        "experiment_pd", "Fig. 15: PD with gravity compensation", cols, [], summary, plots
+    )
 
 
-def _l16_columns(runs: list[PDRun], n: int, summary: list[str]) -> dict[str, FloatArray]:
-    """Columns of the L16-servo runs, each held at its final value up to ``n`` samples."""
+def _run_columns(runs: list[PDRun], prefix: str, n: int) -> dict[str, FloatArray]:
+    """Columns of closed-loop runs, each held at its final value up to ``n`` samples."""
     cols: dict[str, FloatArray] = {}
     for run in runs:
         j = ("roll", "pitch", "yaw").index(run.axis)
         pad = (0, n - run.t_s.size)
-        cols[f"l16_{run.axis}_desired_deg"] = np.pad(np.degrees(run.rpy_desired_rad[:, j]), pad, "edge")
-        cols[f"l16_{run.axis}_actual_deg"] = np.pad(np.degrees(run.rpy_rad[:, j]), pad, "edge")
-        cols[f"l16_{run.axis}_error_deg"] = np.pad(np.degrees(run.error_rad), pad, "edge")
+        name = f"{prefix}{run.axis}"
+        cols[f"{name}_desired_deg"] = np.pad(np.degrees(run.rpy_desired_rad[:, j]), pad, "edge")
+        cols[f"{name}_actual_deg"] = np.pad(np.degrees(run.rpy_rad[:, j]), pad, "edge")
+        cols[f"{name}_error_deg"] = np.pad(np.degrees(run.error_rad), pad, "edge")
         for i in range(3):
-            cols[f"l16_{run.axis}_force{i + 1}_n"] = np.pad(run.force_n[:, i], pad, "edge")
+            cols[f"{name}_force{i + 1}_n"] = np.pad(run.force_n[:, i], pad, "edge")
+    return cols
+
+
+def _l16_lines(runs: list[PDRun]) -> list[str]:
+    lines = []
+    for run in runs:
         s = run.summary
-        summary.append(
+        lines.append(
             f"L16 {run.axis}: max error {s['max_error_deg']:.3f} deg, final {s['final_error_deg']:.4f} deg, "
-            f"overshoot {s['overshoot_deg']:.3f} deg, prefilter {s['prefilter_s']:.2f} s, "
+            f"overshoot {s['overshoot_deg']:.3f} deg, set-point {s['prefilter_s']:.2f} s, "
             f"peak force {s['peak_force_n']:.1f} N (held {s['peak_held_force_n']:.1f} N, "
             f"final {s['hold_force_n']:.1f} N), peak limb speed {s['peak_limb_speed_m_s'] * 1e3:.1f} mm/s"
             + (
@@ -239,7 +245,7 @@ def _l16_columns(runs: list[PDRun], n: int, summary: list[str]) -> dict[str, Flo
                 else ", no rod slipped"
             )
         )
-    return cols
+    return lines
 
 
 def experiment_fig5(geometry: RS2PRSGeometry | None = None) -> ExperimentResult:

@@ -5,7 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from sim.control import PDGains, orientation_error_rad, simulate_l16_steps, simulate_pd_steps
+from sim.control import (
+    L16_MAX_FORCE_N,
+    orientation_error_rad,
+    simulate_l16_steps,
+    simulate_pd_steps,
+)
 from sim.dynamics import (
     InertialParams,
     LeadScrew,
@@ -134,14 +139,39 @@ def test_orientation_error_is_the_rotation_from_R_to_R_d():
     np.testing.assert_allclose(orientation_error_rad(rotvec_to_matrix(e) @ R, R), e, atol=1e-12)
 
 
-def test_pd_with_gravity_compensation_tracks_30_deg_in_pitch_and_yaw():
-    runs = simulate_pd_steps(G, P, ("pitch", "yaw"), ramp_s=0.8, duration_s=1.2, dt_s=2e-3)
+def test_pd_with_gravity_compensation_tracks_30_deg_in_roll_pitch_and_yaw_in_air():
+    """Fig. 15 with the paper's law and force-source actuators (docs/mechanism.md section 4.2)."""
+    runs = simulate_pd_steps(G, P, ("roll", "pitch", "yaw"), dt_s=2e-3, hold_s=0.5)
     for run in runs:
+        s = run.summary
         j = ("roll", "pitch", "yaw").index(run.axis)
-        assert math.degrees(run.rpy_rad[-1, j]) == pytest.approx(30.0, abs=0.05)
-        assert run.summary["final_error_deg"] < 0.05
-        assert np.all(np.abs(run.force_n) <= PDGains.critically_damped(G, P).force_limit_n + 1e-9)
-    np.testing.assert_allclose(runs[0].length_m[-1], limb_lengths_m(G, rot_y(math.radians(30))), atol=1e-5)
+        assert math.degrees(run.rpy_rad[-1, j]) == pytest.approx(30.0, abs=0.05), run.axis
+        assert s["final_error_deg"] < 0.05 and s["max_error_deg"] < 0.5, run.axis
+        assert s["saturated_steps"] == 0 and s["peak_force_n"] < L16_MAX_FORCE_N, run.axis
+        assert s["peak_limb_speed_m_s"] <= 0.032, run.axis  # within the L16's no-load speed
+    np.testing.assert_allclose(runs[1].length_m[-1], limb_lengths_m(G, rot_y(math.radians(30))), atol=1e-5)
+    # holding the rolled fin: the limbs push what the statics at Rx(30 deg) ask for
+    np.testing.assert_allclose(runs[0].force_n[-1], [24.12, 24.26, 22.78], atol=0.1)
+
+
+def test_straight_roll_in_air_runs_away_about_the_body_axis():
+    """Without the turn about the body axis, gravity twists the fin near the singular neutral, where the
+    limbs can hardly resist: the forces saturate and the fin spins far off before it recovers."""
+    run = simulate_pd_steps(G, P, ("roll",), dt_s=2e-3, hold_s=0.5, detour=False)[0]
+    assert run.summary["max_error_deg"] > 30.0
+    assert run.summary["saturated_steps"] > 10
+
+
+def test_slow_turns_about_the_body_axis_keep_the_forces_off_their_limit(monkeypatch):
+    """The 7.5 deg/s spin limit of the set-point: at 15 deg/s leaving neutral saturates the limbs."""
+    from sim import control
+
+    slow = simulate_pd_steps(G, P, ("yaw",), dt_s=2e-3, hold_s=0.2)[0].summary
+    monkeypatch.setattr(control, "MAX_SPIN_RATE_RAD_S", math.radians(15.0))
+    fast = simulate_pd_steps(G, P, ("yaw",), dt_s=2e-3, hold_s=0.2)[0].summary
+    assert slow["prefilter_s"] == pytest.approx(4.0) and fast["prefilter_s"] == pytest.approx(2.0)
+    assert slow["saturated_steps"] == 0 and slow["peak_force_n"] < 30.0
+    assert fast["saturated_steps"] > 0
 
 
 def test_pd_without_gravity_compensation_sags(monkeypatch):
@@ -155,7 +185,7 @@ def test_pd_without_gravity_compensation_sags(monkeypatch):
         return type(t)(t.mass_matrix, t.bias, np.zeros_like(t.gravity), t.jacobian)
 
     monkeypatch.setattr(control, "dynamics_terms", no_gravity)
-    run = simulate_pd_steps(G, P, ("pitch",), ramp_s=0.8, duration_s=1.2, dt_s=2e-3)[0]
+    run = simulate_pd_steps(G, P, ("pitch",), dt_s=2e-3, hold_s=0.5)[0]
     assert run.summary["final_error_deg"] > 1.0
 
 
@@ -191,18 +221,19 @@ def test_semi_implicit_euler_converges_to_rk4_at_first_order():
     assert 1.6 < errors[0] / errors[1] < 2.4  # first order
 
 
-def test_pd_tracks_30_deg_in_roll_when_neutrally_buoyant():
-    """Fig. 15's roll run in water (gravity ~ buoyancy): docs/mechanism.md section 4, max error 0.34 deg."""
+def test_pd_tracks_a_straight_30_deg_roll_when_neutrally_buoyant():
+    """In water (gravity ~ buoyancy) nothing twists the fin: a straight roll out of neutral tracks, max
+    error 0.34 deg (docs/mechanism.md section 4.2)."""
     wet = InertialParams.from_parts(gravity_m_s2=(0.0, 0.0, 0.0))
-    run = simulate_pd_steps(G, wet, ("roll",), ramp_s=2.5, duration_s=4.0, dt_s=2e-3)[0]
+    run = simulate_pd_steps(G, wet, ("roll",), dt_s=2e-3, hold_s=0.5, detour=False)[0]
     assert run.summary["max_error_deg"] < 1.0
     assert run.summary["final_error_deg"] < 0.05
     assert math.degrees(run.rpy_rad[-1, 0]) == pytest.approx(30.0, abs=0.05)
     assert run.summary["peak_limb_speed_m_s"] <= 0.032  # within the L16's no-load speed
 
 
-def test_gravity_preload_makes_the_twist_axis_unstable_for_force_source_actuators():
-    """Why the force PD cannot hold a roll in air (docs/mechanism.md section 4): at Rx(30 deg) the limbs
+def test_gravity_preload_makes_the_twist_axis_unstable_under_held_forces():
+    """Why a held roll in air needs stiff rods (docs/mechanism.md section 4.4): at Rx(30 deg) the limbs
     must push ~24 N each, and with those forces held the weak (twist) axis has a negative stiffness."""
     R = rot_x(math.radians(30))
     J = jacobian(G, R)
@@ -216,7 +247,9 @@ def test_gravity_preload_makes_the_twist_axis_unstable_for_force_source_actuator
 
     k = -(net(rotvec_to_matrix(h * weak) @ R) - net(rotvec_to_matrix(-h * weak) @ R)) / (2 * h)
     assert weak @ k == pytest.approx(-0.385, abs=0.005)  # N m/rad, destabilising
-    assert -(weak @ k) > PDGains.critically_damped(G, P).kp_n_m_rad  # beats the PD's 0.251 N m/rad
+    # rods of axial stiffness k add k sigma_min^2 about that axis: the hold needs k above ~4e6 N/m
+    sigma_min = np.linalg.svd(J, compute_uv=False)[-1]
+    assert -(weak @ k) / sigma_min**2 == pytest.approx(4.0e6, rel=0.1)
 
 
 def _hold(screw, steps=300, dt=1e-3):
@@ -244,7 +277,7 @@ def test_lead_screws_hold_the_fin_below_the_back_drive_force_and_slip_above():
 
 
 def test_l16_servo_tracks_30_deg_in_roll_pitch_and_yaw_in_air():
-    """Fig. 15 in air with self-locking L16s (docs/mechanism.md section 4): roll goes by way of a
+    """Fig. 15 in air with self-locking L16s (docs/mechanism.md section 4.3): roll goes by way of a
     -20 deg turn about the body axis, so it ends on the untwisted branch, pushing ~25 N per limb."""
     runs = simulate_l16_steps(G, P, ("roll", "pitch", "yaw"), dt_s=2e-3, hold_s=1.0)
     for run in runs:
@@ -256,7 +289,7 @@ def test_l16_servo_tracks_30_deg_in_roll_pitch_and_yaw_in_air():
         assert s["overshoot_deg"] < 0.1, run.axis
         assert s["peak_limb_speed_m_s"] <= 0.032 and s["peak_command_speed_m_s"] <= 0.032, run.axis
         assert s["peak_force_n"] <= 50.0 + 1e-9 and s["peak_held_force_n"] <= 31.0 + 1e-9, run.axis
-        assert s["last_slip_s"] < 0.3, run.axis  # the rods yield only while leaving the singular neutral
+        assert s["slip_steps"] == 0, run.axis  # the slow turn out of neutral never back-drives a screw
     roll = runs[0].summary
     assert 23.0 < roll["hold_force_n"] < 26.0  # gravity carried by the screws, under the 31 N back-drive
     assert np.all(runs[0].force_n[-1] > 0)  # pushing: the untwisted branch

@@ -141,16 +141,19 @@ def test_fk_accepts_measured_lengths_near_the_singular_neutral_pose():
     assert far.returncode == 2 and "no platform orientation" in far.stderr
 
 
-def test_experiment_pd_writes_csv_and_tracks_pitch_and_yaw(tmp_path):
+def test_experiment_pd_writes_csv_and_tracks_roll_pitch_and_yaw(tmp_path):
     out = run("experiment", "pd", "--out", str(tmp_path), "--no-plots")
     assert out.returncode == 0, out.stderr
     assert all(f"{axis}: max error" in out.stdout for axis in ("roll", "pitch", "yaw"))
+    assert "0 steps at the limit" in out.stdout
     with (tmp_path / "experiment_pd.csv").open() as fh:
-        last = list(csv.DictReader(fh))[-1]
-    for axis in ("pitch", "yaw"):
+        rows = list(csv.DictReader(fh))
+    last = rows[-1]
+    for axis in ("roll", "pitch", "yaw"):  # the paper's PD + gravity compensation (Fig. 14/15)
         assert float(last[f"{axis}_actual_deg"]) == pytest.approx(30.0, abs=0.05)
         assert abs(float(last[f"{axis}_error_deg"])) < 0.05
-    # the L16s as self-locking servos track all three, roll included (docs/mechanism.md section 4)
+        assert max(abs(float(r[f"{axis}_error_deg"])) for r in rows) < 0.5
+    # the L16s as self-locking servos track all three too (docs/mechanism.md section 4.3)
     for axis in ("roll", "pitch", "yaw"):
         assert f"L16 {axis}: max error" in out.stdout
         assert float(last[f"l16_{axis}_actual_deg"]) == pytest.approx(30.0, abs=0.1)
