@@ -26,7 +26,7 @@ REPLAY_STATE = "replay_state"  # store name of bauv-replay's replay/state (only 
 HISTORY_S = 30.0
 HISTORY_MAX_MESSAGES = 6000  # 30 s at 200 Hz: bounds memory whatever a sender publishes
 MAX_PAYLOAD_BYTES = 64 * 1024  # contract messages are < 2 kB; bigger ones are dropped unread
-COMMAND_TIMEOUT_S = 2.0
+COMMAND_TIMEOUT_S = 3.0  # outlasts bauv-tether's 2.5 s of resends, so its "no reply" answer gets through
 HEARTBEAT_TIMEOUT_S = 0.5
 JSON = zenoh.Encoding.APPLICATION_JSON
 

@@ -12,7 +12,7 @@ import pytest
 import serial
 import zenoh
 
-from onboard.tether import StationEnd, VehicleEnd
+from onboard.tether import QUERY_TIMEOUT_S, StationEnd, VehicleEnd
 from onboard.tether_scheduler import StatusGate, TxScheduler, allocate_rates
 from protocol.tether_frame import (
     ACK, HELLO, PUBLISH, QUERY, RELIABLE, REPLY, Frame, FrameDecoder, FrameError, cobs_decode, cobs_encode, crc32,
@@ -261,6 +261,26 @@ def test_station_side_times_out_cleanly_when_the_vehicle_is_silent():
         reply = json.loads(replies[0].ok.payload.to_bytes())
         assert reply["ok"] is False and "no reply from the vehicle" in reply["error"]
         assert not end.link_up
+    finally:
+        end.close()
+
+
+def test_the_station_waits_for_the_tethers_own_no_reply_answer():
+    """The station's command timeout outlasts the tether's 2.5 s of resends, so the operator reads the
+    tether's answer (the line is silent) rather than a bare timeout while the command may still land."""
+    from station.link import COMMAND_TIMEOUT_S, VehicleLink
+
+    assert COMMAND_TIMEOUT_S > QUERY_TIMEOUT_S
+    line = PtyLine(115200)
+    station_side, station = loopback_pair()
+    ser = serial.Serial(line.b, 115200, timeout=0.05)
+    end = StationEnd(station_side, ser, VEHICLE)
+    end.start()
+    link = VehicleLink(station, VEHICLE, "s1")
+    try:
+        wait_for(lambda: list(station.info.peers_zid()), 10.0, "station end reachable")
+        reply = link.command("mode", {"station": "s1", "mode": "pose"})
+        assert reply == {"ok": False, "error": f"tether: no reply from the vehicle within {QUERY_TIMEOUT_S} s"}
     finally:
         end.close()
         station.close()
