@@ -208,6 +208,7 @@ def experiment_pd(
     cols.update(_run_columns(l16, "l16_", n))
     summary.extend(_l16_lines(l16))
     plots = [(run.axis, "angle (deg)", [f"{run.axis}_desired_deg", f"{run.axis}_actual_deg"]) for run in runs]
+    plots[0][2].extend(["roll_detour_yaw_desired_deg", "roll_detour_yaw_actual_deg"])
     plots.append(("errors", "tracking error (deg)", [f"{a}_error_deg" for a in ("roll", "pitch", "yaw")]))
     plots.append(("l16", "angle (deg)", [f"l16_{a}_actual_deg" for a in ("roll", "pitch", "yaw")]))
     return ExperimentResult(
@@ -227,6 +228,9 @@ def _run_columns(runs: list[PDRun], prefix: str, n: int) -> dict[str, FloatArray
         cols[f"{name}_error_deg"] = np.pad(np.degrees(run.error_rad), pad, "edge")
         for i in range(3):
             cols[f"{name}_force{i + 1}_n"] = np.pad(run.force_n[:, i], pad, "edge")
+        if run.axis == "roll":  # the turn about the body axis that the roll goes by way of
+            cols[f"{name}_detour_yaw_desired_deg"] = np.pad(np.degrees(run.rpy_desired_rad[:, 2]), pad, "edge")
+            cols[f"{name}_detour_yaw_actual_deg"] = np.pad(np.degrees(run.rpy_rad[:, 2]), pad, "edge")
     return cols
 
 

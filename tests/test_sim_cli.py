@@ -153,6 +153,9 @@ def test_experiment_pd_writes_csv_and_tracks_roll_pitch_and_yaw(tmp_path):
         assert float(last[f"{axis}_actual_deg"]) == pytest.approx(30.0, abs=0.05)
         assert abs(float(last[f"{axis}_error_deg"])) < 0.05
         assert max(abs(float(r[f"{axis}_error_deg"])) for r in rows) < 0.5
+    # the roll goes by way of a -20 deg turn about the body axis, and back
+    detour = [float(r["roll_detour_yaw_actual_deg"]) for r in rows]
+    assert min(detour) == pytest.approx(-20.0, abs=0.3) and abs(detour[-1]) < 0.05
     # the L16s as self-locking servos track all three too (docs/mechanism.md section 4.3)
     for axis in ("roll", "pitch", "yaw"):
         assert f"L16 {axis}: max error" in out.stdout
