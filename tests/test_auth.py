@@ -169,6 +169,51 @@ def test_tls_variant_needs_the_ca_and_still_applies_the_acl(tmp_path):
         vehicle.close()
 
 
+def test_mutual_tls_needs_a_station_certificate_from_the_vehicles_ca(tmp_path):
+    """With enable_mtls on the vehicle (the commented lines of vehicle-tls.json5), a station with the right
+    password and CA but no certificate, or one from another CA, is refused; the ACL still applies."""
+    make_certs = os.path.join(DEPLOY, "make-certs.sh")
+    subprocess.run(["bash", make_certs, str(tmp_path / "ours"), "localhost", "127.0.0.1", "station1", "viewer"],
+                   check=True, capture_output=True, timeout=60)
+    subprocess.run(["bash", make_certs, str(tmp_path / "other"), "localhost", "127.0.0.1", "station1"],
+                   check=True, capture_output=True, timeout=60)
+    ours, other = tmp_path / "ours", tmp_path / "other"
+    endpoint = f"tls/localhost:{free_port()}"
+    vehicle = Vehicle(config("vehicle-tls.json5", listen=[endpoint], overrides={
+        "transport/auth/usrpwd/dictionary_file": CREDENTIALS,
+        "transport/link/tls/listen_private_key": str(ours / "vehicle.key"),
+        "transport/link/tls/listen_certificate": str(ours / "vehicle.pem"),
+        "transport/link/tls/root_ca_certificate": str(ours / "ca.pem"),
+        "transport/link/tls/enable_mtls": True,
+    }))
+
+    def client(name: str, cert_dir=None, user: str = "station1") -> zenoh.Config:
+        tls = {"transport/link/tls/root_ca_certificate": str(ours / "ca.pem")}
+        if cert_dir is not None:
+            tls |= {"transport/link/tls/connect_private_key": str(cert_dir / f"{user}.key"),
+                    "transport/link/tls/connect_certificate": str(cert_dir / f"{user}.pem"),
+                    "transport/link/tls/enable_mtls": True}
+        return config(name, connect=[endpoint], mode="client", overrides=tls)
+
+    try:
+        with pytest.raises(zenoh.ZError):  # right password and CA, no certificate
+            zenoh.open(client("station-tls.json5"))
+        with pytest.raises(zenoh.ZError):  # a certificate, but from another CA
+            zenoh.open(client("station-tls.json5", other))
+        station = Station(client("station-tls.json5", ours))
+        viewer = Station(client("viewer.json5", ours, user="viewer"))
+        try:
+            assert station.replies(f"bauv/{VEHICLE}/cmd/pose", {"station": "station1"}) == [{"ok": True}]
+            assert viewer.replies(f"bauv/{VEHICLE}/cmd/pose", {"station": "viewer"}) == []
+            assert vehicle.executed == [f"bauv/{VEHICLE}/cmd/pose"]
+            wait_for(lambda: viewer.telemetry, 5.0, "telemetry over mutual TLS")
+        finally:
+            station.close()
+            viewer.close()
+    finally:
+        vehicle.close()
+
+
 @pytest.mark.integration
 def test_real_vehicle_with_the_example_config(tmp_path):
     """bauv-onboard --fake --zenoh-config vehicle.json5: a viewer's heartbeat never arrives, a station's does."""
