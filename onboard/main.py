@@ -19,7 +19,7 @@ from drivers.clock import SYSTEM_CLOCK
 from onboard.config import Config, ConfigError, ZenohConfig, load
 from protocol.cli import Parser, UsageError, run_main
 from protocol.keys import check_id
-from protocol.zconfig import add_zenoh_arguments, config_from_args, listen_endpoints
+from protocol.zconfig import add_zenoh_arguments, config_from_args, connect_endpoints, listen_endpoints
 
 PROG = "bauv-onboard"
 
@@ -129,9 +129,11 @@ def _run(args: argparse.Namespace, cfg: Config, vehicle: str, zconf: zenoh.Confi
             recorder.set_event_sink(service.event)  # disk-full deletions/pauses become vehicle events
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: service.stop())  # type: ignore[union-attr]
-        listen = ", ".join(listen_endpoints(zconf)) or "no endpoint"
-        print(f"{PROG}: vehicle {vehicle} up{' (fake)' if args.fake else ''}, listening on {listen}",
-              file=sys.stderr, flush=True)
+        if args.zenoh_mode == "client":
+            where = "a Zenoh client of " + (", ".join(connect_endpoints(zconf)) or "its config's router")
+        else:
+            where = "listening on " + (", ".join(listen_endpoints(zconf)) or "no endpoint")
+        print(f"{PROG}: vehicle {vehicle} up{' (fake)' if args.fake else ''}, {where}", file=sys.stderr, flush=True)
         service.run()
     finally:
         hw.close()

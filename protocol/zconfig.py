@@ -15,6 +15,7 @@ from collections.abc import Sequence
 import zenoh
 
 KINDS = ("listen", "connect")
+MODES = ("peer", "client")
 
 
 def add_zenoh_arguments(
@@ -29,6 +30,11 @@ def add_zenoh_arguments(
         help=f"Zenoh endpoint to connect to (repeatable; default {', '.join(default_connect) or 'none'})",
     )
     parser.add_argument("--no-multicast", action="store_true", help="disable Zenoh multicast scouting")
+    parser.add_argument(
+        "--zenoh-mode", choices=MODES, default="peer",
+        help="Zenoh session mode (default peer; client: through a router only, never listening; "
+        "see docs/links.md)",
+    )
     parser.add_argument(
         "--zenoh-config", metavar="FILE",
         help="a Zenoh JSON5 config file (auth, TLS, ACL); its endpoints stand unless flags of that kind are given",
@@ -110,14 +116,28 @@ def config_from_args(
     """The session config for parsed :func:`add_zenoh_arguments` flags. The defaults given here replace the
     ones given to add_zenoh_arguments (bauv-onboard's come from its TOML file, read after parsing)."""
     base = load_file(getattr(args, "zenoh_config", None))
-    listen = chosen_endpoints(args.listen, base, "listen",
-                              args._default_listen if default_listen is None else default_listen)
+    mode = getattr(args, "zenoh_mode", "peer")
     connect = chosen_endpoints(args.connect, base, "connect",
                                args._default_connect if default_connect is None else default_connect)
-    return configure(base, listen, connect, multicast=multicast and not args.no_multicast)
+    if mode == "client":  # a client only connects: a listen endpoint would be a way around the router
+        if args.listen:
+            raise ValueError("--listen: a --zenoh-mode client session does not listen")
+        if not connect and not has_endpoints(base, "connect"):
+            raise ValueError("--zenoh-mode client needs a router to --connect to")
+        base.insert_json5("listen/endpoints", "[]")
+        return configure(base, [], connect, multicast=multicast and not args.no_multicast, mode=mode)
+    listen = chosen_endpoints(args.listen, base, "listen",
+                              args._default_listen if default_listen is None else default_listen)
+    return configure(base, listen, connect, multicast=multicast and not args.no_multicast, mode=mode)
 
 
 def listen_endpoints(conf: zenoh.Config) -> list[str]:
     """The endpoints a peer session made from ``conf`` will listen on (for a start-up message)."""
     value = json.loads(conf.get_json("listen/endpoints"))
     return list(value.get("peer", [])) if isinstance(value, dict) else list(value)
+
+
+def connect_endpoints(conf: zenoh.Config) -> list[str]:
+    """The endpoints a session made from ``conf`` will connect to (for a start-up message)."""
+    value = json.loads(conf.get_json("connect/endpoints"))
+    return [e for v in value.values() for e in v] if isinstance(value, dict) else list(value)

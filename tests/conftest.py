@@ -231,9 +231,11 @@ class VehicleProcess:
         return int(self.proc.returncode)
 
 
+ONBOARD_BASE_ARGS = (sys.executable, "-m", "onboard.main", "--fake", "--no-multicast")
+
+
 def onboard_command(port: int, vehicle: str = "bauv1", extra_args: tuple[str, ...] = ()) -> list[str]:
-    return [sys.executable, "-m", "onboard.main", "--fake", "--no-multicast", "--vehicle", vehicle,
-            "--listen", f"tcp/127.0.0.1:{port}", *extra_args]
+    return [*ONBOARD_BASE_ARGS, "--vehicle", vehicle, "--listen", f"tcp/127.0.0.1:{port}", *extra_args]
 
 
 def start_vehicle(vehicle: str = "bauv1", extra_args: tuple[str, ...] = (),

@@ -255,3 +255,46 @@ def test_real_vehicle_with_the_example_config(tmp_path):
         proc.terminate()
         proc.wait(15)
         log.close()
+
+
+@pytest.mark.integration
+def test_router_applies_the_acl_to_each_station_and_the_vehicle_listens_nowhere(tmp_path):
+    """deploy/zenoh/router.json5 with a real bauv-onboard --fake --zenoh-mode client behind it: stations
+    in peer mode (as bauv-station runs) are told apart by their own log-in on the router."""
+    from tests.conftest import ONBOARD_BASE_ARGS
+
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(config("router.json5", listen=[router_ep], mode="router", overrides={
+        "transport/auth/usrpwd/dictionary_file": os.path.join(DEPLOY, "router-credentials.example.txt")}))
+    log_path = tmp_path / "onboard.log"
+    log = open(log_path, "wb")
+    proc = subprocess.Popen(
+        [*ONBOARD_BASE_ARGS, "--vehicle", VEHICLE, "--zenoh-mode", "client", "--connect", router_ep,
+         "--zenoh-config", os.path.join(DEPLOY, "vehicle-router.json5")],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log)
+    stations: list[Station] = []
+    try:
+        wait_for(lambda: proc.poll() is None and f"a Zenoh client of {router_ep}" in log_path.read_text(), 30.0,
+                 "the vehicle up as a client of the router")
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(anonymous(router_ep, "client"))
+        viewer = Station(config("viewer.json5", connect=[router_ep], mode="peer"))
+        station = Station(config("station.json5", connect=[router_ep], mode="peer"))
+        stations += [viewer, station]
+        wait_for(viewer.sees_vehicle, 15.0, "the vehicle's token through the router")
+        assert viewer.replies(f"bauv/{VEHICLE}/info")[0]["vehicle"] == VEHICLE
+        # the viewer's heartbeat is dropped by the router, station1's arrives and makes it the pilot
+        assert viewer.replies(f"bauv/{VEHICLE}/cmd/heartbeat", {"station": "viewer"}) == []
+        [hb] = station.replies(f"bauv/{VEHICLE}/cmd/heartbeat", {"station": "station1"}, timeout_s=5.0)
+        assert hb["ok"] is True and hb["pilot"] is True
+        [stop] = viewer.replies(f"bauv/{VEHICLE}/cmd/stop", {"station": "viewer"}, timeout_s=5.0)
+        assert stop["ok"] is True
+        wait_for(lambda: viewer.telemetry and station.telemetry, 10.0, "telemetry for both through the router")
+        assert proc.poll() is None, log_path.read_text()
+    finally:
+        for s in stations:
+            s.close()
+        proc.terminate()
+        proc.wait(15)
+        log.close()
+        router.close()

@@ -14,7 +14,7 @@ import pytest
 from onboard.recorder import encode_json
 from protocol.cli import Parser, UsageError, run_main
 from protocol.payload import encode, nulls_for_nonfinite
-from protocol.zconfig import add_zenoh_arguments, config_from_args, listen_endpoints
+from protocol.zconfig import add_zenoh_arguments, config_from_args, connect_endpoints, listen_endpoints
 from tests.conftest import ROOT
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
@@ -98,6 +98,28 @@ def test_listen_endpoints_reports_what_the_session_will_use(listen_file: str) ->
     p = Parser(prog="bauv-x")
     add_zenoh_arguments(p, default_listen=[DEFAULT_LISTEN])
     assert listen_endpoints(config_from_args(p.parse_args(["--zenoh-config", listen_file]))) == [FILE_LISTEN]
+
+
+def test_client_mode_connects_only(tmp_path: Path) -> None:
+    """--zenoh-mode client (a vehicle behind a router): no listen endpoint at all, not even the default,
+    and a router to connect to is required."""
+    p = Parser(prog="bauv-x")
+    add_zenoh_arguments(p, default_listen=[DEFAULT_LISTEN])
+    conf = config_from_args(p.parse_args(["--zenoh-mode", "client", "--connect", "tcp/127.0.0.1:17453"]))
+    assert json.loads(conf.get_json("mode")) == "client"
+    assert json.loads(conf.get_json("listen/endpoints")) == []
+    assert connect_endpoints(conf) == ["tcp/127.0.0.1:17453"]
+    with pytest.raises(ValueError, match="does not listen"):
+        config_from_args(p.parse_args(["--zenoh-mode", "client", "--listen", FILE_LISTEN,
+                                       "--connect", "tcp/127.0.0.1:17453"]))
+    with pytest.raises(ValueError, match="needs a router"):
+        config_from_args(p.parse_args(["--zenoh-mode", "client"]))
+    router_file = tmp_path / "v.json5"  # the router may come from the file, as in deploy/zenoh/vehicle-router.json5
+    router_file.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:17454"] } }')
+    conf = config_from_args(p.parse_args(["--zenoh-mode", "client", "--zenoh-config", str(router_file)]))
+    assert connect_endpoints(conf) == ["tcp/127.0.0.1:17454"]
+    with pytest.raises(SystemExit):
+        p.parse_args(["--zenoh-mode", "router"])
 
 
 @pytest.mark.parametrize("content, reason", [(None, "no such file"), ("{ listen: [", "--zenoh-config")])
