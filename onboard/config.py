@@ -107,6 +107,15 @@ class FailsafeConfig:
 
 
 @dataclass(frozen=True)
+class RecordingConfig:
+    """``--record DIR``: when free space would fall below ``min_free_mb`` the oldest recordings in DIR are
+    deleted, and with none left recording pauses (an SD card must keep room for the system)."""
+
+    min_free_mb: float = _f(200.0, 0.0, 1e7)
+    max_file_mb: float = _f(256.0, 1.0, 4096.0)  # a file is closed and the next one opened at this size
+
+
+@dataclass(frozen=True)
 class ZenohConfig:
     listen: list[str] = _f(["tcp/0.0.0.0:7447"])
     connect: list[str] = _f([])
@@ -124,6 +133,7 @@ class Config:
     control: Control = field(default_factory=Control)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
 
 
 # -- loading -------------------------------------------------------------------------------------

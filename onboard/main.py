@@ -79,7 +79,7 @@ def _open_all(args: argparse.Namespace, cfg: Config, vehicle: str, zconf: Any) -
     recorder = None
     try:
         if args.record:
-            recorder = _recorder(args.record, vehicle)
+            recorder = _recorder(args.record, vehicle, cfg)
         io = ZenohIO(zconf, vehicle, fake=args.fake,
                      on_publish=None if recorder is None else _recording_hook(recorder, vehicle))
     except UsageError:
@@ -93,13 +93,15 @@ def _open_all(args: argparse.Namespace, cfg: Config, vehicle: str, zconf: Any) -
     return hw, io, recorder
 
 
-def _recorder(directory: str, vehicle: str) -> Any:
+def _recorder(directory: str, vehicle: str, cfg: Config) -> Any:
     try:
         from onboard.recorder import Recorder
     except ImportError as exc:
         raise UsageError(f"--record: the recorder is not available ({exc})") from None
+    mb = 1024 * 1024
     try:
-        return Recorder(directory, vehicle)
+        return Recorder(directory, vehicle, min_free_bytes=round(cfg.recording.min_free_mb * mb),
+                        max_file_bytes=round(cfg.recording.max_file_mb * mb))
     except (OSError, ValueError) as exc:
         raise UsageError(f"--record {directory}: {exc}") from None
 

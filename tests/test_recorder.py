@@ -354,3 +354,41 @@ def test_garbage_commands_are_refused_recorded_and_the_vehicle_keeps_running(tmp
                 if ch.topic == "cmd/mode"]
     assert [r["reply"]["ok"] for r in recorded] == [False, False, False, True]
     assert all(r["reply"]["error"] for r in recorded[:3])
+
+
+def test_running_vehicle_with_a_full_disk_deletes_old_recordings_and_keeps_running(tmp_path):
+    """End to end on a real ``bauv-onboard --fake --record``: ``recording.min_free_mb`` far above the free
+    space. The vehicle starts, pauses recording (critical event), deletes recordings that appear in the
+    directory, oldest first (warning events on bauv/<v>/events), and goes on answering and publishing."""
+    from tests.conftest import start_vehicle, zenoh_client
+
+    rec_dir = tmp_path / "rec"
+    cfg = tmp_path / "onboard.toml"
+    cfg.write_text("[recording]\nmin_free_mb = 9000000\n")  # 9 TB must stay free: never true here
+    vp = start_vehicle(vehicle="full1", extra_args=("--record", str(rec_dir), "--config", str(cfg)))
+    try:
+        wait_for(lambda: "recording_paused" in vp.stderr_text(), 20.0, "the pause at start")
+        assert "disk full" in vp.stderr_text()
+        c = zenoh_client(vp.endpoint, "full1", station="s-full")
+        try:
+            events = c.subscribe("events")
+            older, newer = (  # made aside, then moved in whole: a retry never sees half a file
+                str(rec_dir / os.path.basename(p)) for p in (
+                    write_old_recording(tmp_path, "full1_20261201T000000Z_000.mcap", 1000.0, 50_000),
+                    write_old_recording(tmp_path, "full1_20261202T000000Z_000.mcap", 2000.0, 50_000)))
+            for p in (older, newer):
+                os.replace(tmp_path / os.path.basename(p), p)
+            deleted = lambda: [e for e in events.bodies() if e.get("name") == "recording_deleted"]  # noqa: E731
+            wait_for(lambda: len(deleted()) == 2, 25.0, "both old recordings deleted at the next retry")
+            assert "full1_20261201" in deleted()[0]["message"] and "full1_20261202" in deleted()[1]["message"]
+            assert all(e["level"] == "warning" for e in deleted())
+            assert not os.path.exists(older) and not os.path.exists(newer)
+            assert mcap_files(rec_dir) == []  # paused: nothing new written
+            assert c.command("heartbeat")["ok"] is True  # the vehicle goes on
+            c.subscribe("status").wait_for(lambda s: s.get("mode") is not None, 5.0, "status still published")
+        finally:
+            c.close()
+        assert vp.alive(), vp.stderr_text()
+    finally:
+        assert vp.stop() == 0
+    assert "Traceback" not in vp.stderr_text(), vp.stderr_text()
