@@ -85,6 +85,18 @@ class Station:
         self.session.close()
 
 
+def station_commands_viewer_watches(vehicle: Vehicle, station: Station, viewer: Station, how: str) -> None:
+    """station1's command is executed, the viewer's never arrives, the viewer gets telemetry; closes both."""
+    try:
+        assert station.replies(f"bauv/{VEHICLE}/cmd/pose", {"station": "station1"}) == [{"ok": True}]
+        assert viewer.replies(f"bauv/{VEHICLE}/cmd/pose", {"station": "viewer"}) == []
+        assert vehicle.executed == [f"bauv/{VEHICLE}/cmd/pose"]
+        wait_for(lambda: viewer.telemetry, 5.0, f"telemetry {how}")
+    finally:
+        station.close()
+        viewer.close()
+
+
 @pytest.fixture
 def vehicle_endpoint():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -157,14 +169,7 @@ def test_tls_variant_needs_the_ca_and_still_applies_the_acl(tmp_path):
             zenoh.open(config("station.json5", connect=[endpoint], mode="client"))
         station = Station(config("station-tls.json5", connect=[endpoint], mode="client", overrides=ca))
         viewer = Station(config("viewer.json5", connect=[endpoint], mode="client", overrides=ca))
-        try:
-            assert station.replies(f"bauv/{VEHICLE}/cmd/pose", {"station": "station1"}) == [{"ok": True}]
-            assert viewer.replies(f"bauv/{VEHICLE}/cmd/pose", {"station": "viewer"}) == []
-            assert vehicle.executed == [f"bauv/{VEHICLE}/cmd/pose"]
-            wait_for(lambda: viewer.telemetry, 5.0, "telemetry over TLS")
-        finally:
-            station.close()
-            viewer.close()
+        station_commands_viewer_watches(vehicle, station, viewer, "over TLS")
     finally:
         vehicle.close()
 
@@ -202,14 +207,7 @@ def test_mutual_tls_needs_a_station_certificate_from_the_vehicles_ca(tmp_path):
             zenoh.open(client("station-tls.json5", other))
         station = Station(client("station-tls.json5", ours))
         viewer = Station(client("viewer.json5", ours, user="viewer"))
-        try:
-            assert station.replies(f"bauv/{VEHICLE}/cmd/pose", {"station": "station1"}) == [{"ok": True}]
-            assert viewer.replies(f"bauv/{VEHICLE}/cmd/pose", {"station": "viewer"}) == []
-            assert vehicle.executed == [f"bauv/{VEHICLE}/cmd/pose"]
-            wait_for(lambda: viewer.telemetry, 5.0, "telemetry over mutual TLS")
-        finally:
-            station.close()
-            viewer.close()
+        station_commands_viewer_watches(vehicle, station, viewer, "over mutual TLS")
     finally:
         vehicle.close()
 
