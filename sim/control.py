@@ -131,7 +131,6 @@ def _summary(run: PDRun, dt_s: float) -> dict[str, float]:
 
 # ------------------------------------------------------------------------- the shaped set-point
 
-L16_STALL_N = 100.0  # straight motor line through (0 N, 32 mm/s) and the peak-power point (50 N, 16 mm/s)
 L16_PEAK_POWER_SPEED_M_S = 0.016  # the full 50 N is still available at this speed
 MIN_SEGMENT_S = 0.3
 MAX_MEAN_RATE_RAD_S = math.radians(15.0)  # roll and pitch: mean rate of a segment
@@ -139,12 +138,6 @@ MAX_MEAN_RATE_RAD_S = math.radians(15.0)  # roll and pitch: mean rate of a segme
 # sigma_min, sigma_min -> 0). At 15 deg/s the turn out of neutral saturates the force PD at 50 N and
 # back-drives the screws; at 7.5 deg/s neither happens (tests/test_dynamics.py checks both).
 MAX_SPIN_RATE_RAD_S = math.radians(7.5)
-
-
-def l16_speed_limit_m_s(load_n: ArrayLike) -> FloatArray:
-    """Highest rod speed the motor reaches against ``load_n`` (its straight force-speed line)."""
-    load = np.minimum(np.abs(np.asarray(load_n, dtype=np.float64)), L16_MAX_FORCE_N)
-    return L16_MAX_SPEED_M_S * (1.0 - load / L16_STALL_N)
 
 
 @dataclass(frozen=True)
@@ -279,6 +272,15 @@ def simulate_pd_steps(
 # The L16 is a DC motor on a self-locking lead screw: the rod follows the motor's speed and a load below
 # the 31 N back-drive force cannot move it. So the real loop is a limb-length servo, and the screws
 # (sim.dynamics.lead_screw_step) carry gravity.
+
+
+L16_STALL_N = 100.0  # straight motor line through (0 N, 32 mm/s) and the peak-power point (50 N, 16 mm/s)
+
+
+def l16_speed_limit_m_s(load_n: ArrayLike) -> FloatArray:
+    """Highest rod speed the motor reaches against ``load_n`` (its straight force-speed line)."""
+    load = np.minimum(np.abs(np.asarray(load_n, dtype=np.float64)), L16_MAX_FORCE_N)
+    return L16_MAX_SPEED_M_S * (1.0 - load / L16_STALL_N)
 
 
 @dataclass(frozen=True)
