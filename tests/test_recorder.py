@@ -378,7 +378,9 @@ def test_running_vehicle_with_a_full_disk_deletes_old_recordings_and_keeps_runni
                     write_old_recording(tmp_path, "full1_20261202T000000Z_000.mcap", 2000.0, 50_000)))
             for p in (older, newer):
                 os.replace(tmp_path / os.path.basename(p), p)
-            deleted = lambda: [e for e in events.bodies() if e.get("name") == "recording_deleted"]  # noqa: E731
+            def deleted() -> list[dict]:
+                return [e for e in events.bodies() if e.get("name") == "recording_deleted"]
+
             wait_for(lambda: len(deleted()) == 2, 25.0, "both old recordings deleted at the next retry")
             assert "full1_20261201" in deleted()[0]["message"] and "full1_20261202" in deleted()[1]["message"]
             assert all(e["level"] == "warning" for e in deleted())
