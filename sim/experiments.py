@@ -15,7 +15,7 @@ from sim.control import L16_MAX_FORCE_N, PDRun, simulate_l16_steps, simulate_pd_
 from sim.dynamics import InertialParams
 from sim.gaits import GaitGenerator, GaitParams, check_gait, gait_limits, gait_matrix
 from sim.geometry import Geometry
-from sim.kinematics import condition_number, limb_lengths_m, reachability
+from sim.kinematics import condition_number, limb_lengths_m, reachability, singular_values_m_rad
 from sim.rotations import matrix_to_rpy
 from sim.rs2prs import RS2PRSGeometry, fig5_trajectory
 
@@ -56,7 +56,31 @@ def _limb_columns(geometry: Geometry, t: FloatArray, R: FloatArray) -> dict[str,
         cols[f"speed{i + 1}_mm_s"] = rate[:, i] * 1e3
     cols["reachable"] = np.asarray(reachability(geometry, R).reachable, dtype=np.float64)
     cols["condition_number"] = np.minimum(condition_number(geometry, R), 1e12)
+    cols["sigma_min_mm_rad"] = singular_values_m_rad(geometry, R)[:, -1] * 1e3
     return cols
+
+
+# Below this J's weak direction (twist about the body axis) is all but free of the limb lengths: at
+# 0.1 mm/rad the 0.25 mm backlash of an L16 is worth 2.5 rad of twist at first order.
+SINGULAR_SIGMA_MM_RAD = 0.1
+
+
+def _twist_line(cols: dict[str, FloatArray], flap_from_s: float) -> str:
+    """Whether the flap passes the singular neutral, where the limb lengths do not fix the twist."""
+    flapping = cols["t_s"] >= flap_from_s
+    sigma = cols["sigma_min_mm_rad"][flapping]
+    near = sigma < SINGULAR_SIGMA_MM_RAD
+    crossings = int(np.count_nonzero(near[1:] & ~near[:-1]) + near[0])
+    if not crossings:
+        return (
+            f"twist about the body axis: smallest singular value of J while flapping {sigma.min():.2f} mm/rad, "
+            "clear of the singular neutral"
+        )
+    return (
+        f"twist about the body axis: the flap passes the singular neutral {crossings} times (smallest "
+        f"singular value of J {sigma.min():.3f} mm/rad): the limb lengths do not fix the twist there "
+        "(docs/mechanism.md section 4.4)"
+    )
 
 
 def _key_pose(geometry: Geometry, label: str, R: FloatArray) -> dict[str, object]:
@@ -128,7 +152,12 @@ def experiment_1(geometry: Geometry, dt_s: float = 0.01, cycles: int = 2) -> Exp
         for label, a in (("neutral", 0.0), ("flap -30", -30.0), ("flap +30", 30.0))
     ]
     res = ExperimentResult("experiment1", f"Exp. 1: tuna flap +-30 deg at {f:.2f} Hz", cols, keys)
-    res.summary = [res.title] + _limb_summary(geometry, cols, keys) + [_gait_verdict(request, geometry)]
+    res.summary = [
+        res.title,
+        *_limb_summary(geometry, cols, keys),
+        _twist_line(cols, RAMP_S),
+        _gait_verdict(request, geometry),
+    ]
     res.plots = [
         ("strokes", "stroke (mm)", ["stroke1_mm", "stroke2_mm", "stroke3_mm"]),
         ("angles", "angle (deg)", ["roll_deg", "pitch_deg", "yaw_deg"]),
@@ -160,7 +189,12 @@ def experiment_2(geometry: Geometry, dt_s: float = 0.01, cycles: int = 2) -> Exp
         cols,
         keys,
     )
-    res.summary = [res.title] + _limb_summary(geometry, cols, keys) + [_gait_verdict(request, geometry)]
+    res.summary = [
+        res.title,
+        *_limb_summary(geometry, cols, keys),
+        _twist_line(cols, TURN_S + RAMP_S),
+        _gait_verdict(request, geometry),
+    ]
     res.plots = [
         ("strokes", "stroke (mm)", ["stroke1_mm", "stroke2_mm", "stroke3_mm"]),
         ("angles", "angle (deg)", ["roll_deg", "pitch_deg", "yaw_deg"]),
@@ -229,7 +263,9 @@ def _run_columns(runs: list[PDRun], prefix: str, n: int) -> dict[str, FloatArray
         for i in range(3):
             cols[f"{name}_force{i + 1}_n"] = np.pad(run.force_n[:, i], pad, "edge")
         if run.axis == "roll":  # the turn about the body axis that the roll goes by way of
-            cols[f"{name}_detour_yaw_desired_deg"] = np.pad(np.degrees(run.rpy_desired_rad[:, 2]), pad, "edge")
+            cols[f"{name}_detour_yaw_desired_deg"] = np.pad(
+                np.degrees(run.rpy_desired_rad[:, 2]), pad, "edge"
+            )
             cols[f"{name}_detour_yaw_actual_deg"] = np.pad(np.degrees(run.rpy_rad[:, 2]), pad, "edge")
     return cols
 

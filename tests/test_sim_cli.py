@@ -107,12 +107,17 @@ def test_experiment_1_writes_csv_and_png(tmp_path):
         rows = list(csv.DictReader(fh))
     assert max(float(r["length2_mm"]) for r in rows) == pytest.approx(200.0, abs=0.01)
     assert (tmp_path / "experiment1_strokes.png").stat().st_size > 1000
+    # the tuna flap crosses the singular neutral twice a cycle (2 cycles after the ramp): J's weak
+    # direction has no stiffness from the limb lengths there (mechanism.md erratum 16)
+    assert "passes the singular neutral 4 times" in out.stdout
+    assert min(float(r["sigma_min_mm_rad"]) for r in rows) < 0.01
 
 
 def test_experiment_2_reports_the_unreachable_dolphin_stroke(tmp_path):
     out = run("experiment", "2", "--out", str(tmp_path), "--no-plots")
     assert out.returncode == 0, out.stderr
     assert "reachable: NO" in out.stdout and "limb 2 out of range by 2.22 mm" in out.stdout
+    assert "clear of the singular neutral" in out.stdout  # the dolphin plane never comes near it
     assert (tmp_path / "experiment2.csv").exists() and not list(tmp_path.glob("*.png"))
 
 
