@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
 import subprocess
 import threading
 import time
+from collections.abc import Iterator
 
 import pytest
 import zenoh
@@ -95,6 +97,21 @@ def station_commands_viewer_watches(vehicle: Vehicle, station: Station, viewer: 
     finally:
         station.close()
         viewer.close()
+
+
+@contextlib.contextmanager
+def onboard_with_stations(cmd: list[str], log_path) -> Iterator[tuple[subprocess.Popen, list[Station]]]:
+    """A real bauv-onboard (stderr to ``log_path``) and a list for the stations; all closed at the end."""
+    stations: list[Station] = []
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log)
+        try:
+            yield proc, stations
+        finally:
+            for s in stations:
+                s.close()
+            proc.terminate()
+            proc.wait(15)
 
 
 @pytest.fixture
@@ -222,11 +239,8 @@ def test_real_vehicle_with_the_example_config(tmp_path):
     cfg.write_text(text.replace("/etc/bauv/zenoh/credentials.txt", CREDENTIALS))
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    log = open(tmp_path / "onboard.log", "wb")
-    proc = subprocess.Popen(onboard_command(port, VEHICLE, ("--zenoh-config", str(cfg))), cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=log)
-    stations: list[Station] = []
-    try:
+    cmd = onboard_command(port, VEHICLE, ("--zenoh-config", str(cfg)))
+    with onboard_with_stations(cmd, tmp_path / "onboard.log") as (proc, stations):
         def viewer_connected() -> bool:
             assert proc.poll() is None, (tmp_path / "onboard.log").read_text()
             try:
@@ -247,12 +261,6 @@ def test_real_vehicle_with_the_example_config(tmp_path):
         [hb] = station.replies(f"bauv/{VEHICLE}/cmd/heartbeat", {"station": "station1"}, timeout_s=5.0)
         assert hb["ok"] is True and hb["pilot"] is True
         wait_for(lambda: viewer.telemetry, 10.0, "telemetry for the viewer")
-    finally:
-        for s in stations:
-            s.close()
-        proc.terminate()
-        proc.wait(15)
-        log.close()
 
 
 @pytest.mark.integration
@@ -265,13 +273,9 @@ def test_router_applies_the_acl_to_each_station_and_the_vehicle_listens_nowhere(
     router = zenoh.open(config("router.json5", listen=[router_ep], mode="router", overrides={
         "transport/auth/usrpwd/dictionary_file": os.path.join(DEPLOY, "router-credentials.example.txt")}))
     log_path = tmp_path / "onboard.log"
-    log = open(log_path, "wb")
-    proc = subprocess.Popen(
-        [*ONBOARD_BASE_ARGS, "--vehicle", VEHICLE, "--zenoh-mode", "client", "--connect", router_ep,
-         "--zenoh-config", os.path.join(DEPLOY, "vehicle-router.json5")],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log)
-    stations: list[Station] = []
-    try:
+    cmd = [*ONBOARD_BASE_ARGS, "--vehicle", VEHICLE, "--zenoh-mode", "client", "--connect", router_ep,
+           "--zenoh-config", os.path.join(DEPLOY, "vehicle-router.json5")]
+    with contextlib.closing(router), onboard_with_stations(cmd, log_path) as (proc, stations):
         wait_for(lambda: proc.poll() is None and f"a Zenoh client of {router_ep}" in log_path.read_text(), 30.0,
                  "the vehicle up as a client of the router")
         with pytest.raises(zenoh.ZError):
@@ -289,10 +293,3 @@ def test_router_applies_the_acl_to_each_station_and_the_vehicle_listens_nowhere(
         assert stop["ok"] is True
         wait_for(lambda: viewer.telemetry and station.telemetry, 10.0, "telemetry for both through the router")
         assert proc.poll() is None, log_path.read_text()
-    finally:
-        for s in stations:
-            s.close()
-        proc.terminate()
-        proc.wait(15)
-        log.close()
-        router.close()
