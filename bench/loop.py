@@ -29,7 +29,9 @@ made one after the other, and several of them.
 Aim (issue 13): the service itself at most 3 % of one core here (about 25 % of a Pi 3B+ core), p99
 jitter under 1 ms on a quiet machine; the whole process, simulated chips included, under 8 %.
 
-    python bench/loop.py --seconds 10 [--breakdown] [--load 2] [--fifo 10] [--profile]
+``--gait HZ`` arms the vehicle and flaps the tuna gait instead (the fin moving, the loops driving).
+
+    python bench/loop.py --seconds 10 [--breakdown] [--load 2] [--fifo 10] [--gait 0.2] [--profile]
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ import argparse
 import cProfile
 import gc
 import json
+import math
 import os
 import pstats
 import subprocess
@@ -46,7 +49,9 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
+
+import msgspec
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -335,6 +340,15 @@ def main() -> None:
         help="also time the parts of the control and sensor ticks (each call timed: a little slower)",
     )
     ap.add_argument(
+        "--gait",
+        metavar="HZ",
+        type=float,
+        help="arm the vehicle (a pilot's heartbeat every 0.2 s) and flap the tuna gait at this "
+        "frequency, 25 deg amplitude, from the start of the warm-up: the fin moves, the position "
+        "loops drive, the estimator tracks a moving pose (default: disarmed at the neutral pose). "
+        "The L16's 24 mm/s allows at most about 0.21 Hz at 25 deg: e.g. --gait 0.2",
+    )
+    ap.add_argument(
         "--profile",
         action="store_true",
         help="print the control thread's top functions by thread CPU time (slows everything)",
@@ -418,6 +432,8 @@ def main() -> None:
     hogs = [subprocess.Popen([sys.executable, "-c", hog]) for _ in range(args.load)]
     if others is not None:  # the control loop runs on this thread: pinned to its CPU once the rest started
         _pin_when_started(service, args.pin_control)
+    if args.gait is not None:
+        _flap_when_started(service, args.gait)
     threading.Timer(args.warmup, start_window).start()
     threading.Timer(args.warmup + args.seconds, end_window).start()
     if prof:
@@ -567,6 +583,44 @@ def _stub_fk(service: Service) -> None:
         return first[0]
 
     service.estimator.update = stub  # type: ignore[method-assign]  # a bench stand-in
+
+
+BENCH_STATION = "bench-pilot"
+
+
+def _command(service: Service, name: str, **fields: Any) -> dict[str, Any]:
+    raw = json.dumps({"station": BENCH_STATION, **fields}).encode()
+    with service._lock:
+        reply = service.handle_command(name, raw, service.clock.monotonic())
+    return cast(dict[str, Any], msgspec.to_builtins(reply))
+
+
+def _flap_when_started(service: Service, frequency_hz: float) -> None:
+    """A pilot's thread: heartbeats every 0.2 s (as a station sends them) and, once the chips have
+    booted, gait mode armed and the tuna gait at ``frequency_hz``. Stops with the service."""
+
+    def pilot() -> None:
+        flapping = False
+        while not service._stop.wait(0.2):
+            _command(service, "heartbeat", take=True)
+            if flapping or not all(p is not None for p in service.positions_m):
+                continue
+            reply = _command(service, "mode", mode="gait", armed=True, override_checklist=True)
+            gait = _command(
+                service,
+                "gait",
+                frequency_hz=frequency_hz,
+                amplitude_rad=math.radians(25.0),
+                bias_rad=0.0,
+                plane_rad=0.0,
+            )
+            if "error" in reply or "error" in gait:
+                print(f"bench: could not start the gait: {reply} {gait}", flush=True)
+                os._exit(2)
+            flapping = True
+            print(f"flapping: {gait.get('message', gait)}", flush=True)
+
+    threading.Thread(target=pilot, name="bench-pilot", daemon=True).start()
 
 
 def _pin_when_started(service: Service, cpu: int) -> None:
