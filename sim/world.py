@@ -51,7 +51,6 @@ import numpy as np
 from drivers.clock import Clock
 from drivers.devices.inventory import DEFAULT_INVENTORY, Inventory
 from mechanism.kinematics import forward_kinematics, strokes_m
-from mechanism.rotations import matrix_to_rpy
 
 GRAVITY_M_S2 = 9.80665
 L16_NO_LOAD_SPEED_M_S = 0.032
@@ -225,10 +224,11 @@ class World:
         if max(abs(s[0] - last[0]), abs(s[1] - last[1]), abs(s[2] - last[2])) < FIN_SOLVE_MOVE_M:
             return
         lengths = np.array(s) + g.limb_offset_m
-        self._fin_R = forward_kinematics(g, lengths, self._fin_R, tol_m=1e-10, max_iter=30).R
+        fk = forward_kinematics(g, lengths, self._fin_R, tol_m=1e-10, max_iter=30)
+        self._fin_R = fk.R
         self._fin_strokes = list(s)
-        rpy = matrix_to_rpy(self._fin_R)
-        self._fin_history.append((self._t_s, (float(rpy[0]), float(rpy[1]), float(rpy[2]))))
+        roll, pitch, yaw = fk.rpy_rad.tolist()  # the solver's own scalar matrix_to_rpy
+        self._fin_history.append((self._t_s, (roll, pitch, yaw)))
 
     def _drives(self) -> list[float]:
         if self._drive_source is None:
