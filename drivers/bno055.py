@@ -37,7 +37,7 @@ import math
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, TypeVar
+from typing import TYPE_CHECKING, NamedTuple, TypeVar
 
 from drivers.bno055_registers import (
     ACCEL_LSB_PER_M_S2,
@@ -190,9 +190,9 @@ def _check_mag(raw: bytes) -> None:
             raise CorruptReading(f"mag[{axis}] = {v} LSB beyond +-{MAG_XY_MAX_LSB} LSB (1300 uT)")
 
 
-@dataclass(frozen=True)
-class ImuSample:
-    """One burst read of the data block, in SI units (body frame of the chip)."""
+class ImuSample(NamedTuple):
+    """One burst read of the data block, in SI units (body frame of the chip). Immutable; a NamedTuple
+    rather than a frozen dataclass because one is built per read (60 a second) and costs a quarter."""
 
     quaternion_wxyz: Quat
     gyro_rad_s: Vec3
@@ -236,6 +236,33 @@ _BURST_SPANS = {
 
 def _burst_slice(raw: bytes, name: str) -> bytes:
     return raw[_BURST_SPANS[name]]
+
+
+def _burst_struct() -> struct.Struct:
+    """The whole burst as one little-endian struct, from the register map: the PAGE_ID sentinel (u8),
+    the seven data vectors (int16 each), TEMP (int8), CALIB_STAT (u8); checked to tile the burst."""
+    regs = sorted(
+        (r for r in PAGE0.values() if BURST_START <= r.address < BURST_START + BURST_LENGTH),
+        key=lambda r: r.address,
+    )
+    fmt, at = "<", BURST_START
+    for reg in regs:
+        if reg.address != at:
+            raise AssertionError(f"burst register map has a gap at 0x{at:02X}")
+        fmt += "b" if reg.name == "TEMP" else "B" if reg.width_bytes == 1 else f"{reg.width_bytes // 2}h"
+        at += reg.width_bytes
+    burst = struct.Struct(fmt)
+    if burst.size != BURST_LENGTH:
+        raise AssertionError(f"burst struct {fmt} is {burst.size} bytes, not {BURST_LENGTH}")
+    return burst
+
+
+_BURST = _burst_struct()  # "<B3h3h3h3h4h3h3hbB"
+_RAD_PER_DEG = math.pi / 180.0  # math.radians' own factor: the same doubles as gyro_rad_s_from_raw
+_EULER_MARGIN_LSB = round(EULER_LSB_PER_DEG)  # 1 degree, as _check_euler
+_HEADING_MAX_LSB = round(360 * EULER_LSB_PER_DEG) + _EULER_MARGIN_LSB
+_TILT_MAX_LSB = round(180 * EULER_LSB_PER_DEG) + _EULER_MARGIN_LSB
+_QUAT_MAX_LSB = round(QUATERNION_LSB_PER_UNIT) + QUAT_MARGIN_LSB
 
 
 # -- the driver --------------------------------------------------------------------------------------
@@ -484,24 +511,58 @@ class BNO055:
             if bytes(again) != bytes(raw):
                 raise CorruptReading("burst differs between two back-to-back reads")
         self._check_not_frozen(raw)
+        # One unpack, then the checks and scales of the single-register reads written out on the ints
+        # (the same doubles: test_bno055 compares them); any failed check is named by _burst_refusal.
+        (_, ax, ay, az, mx, my, mz, gx, gy, gz, eh, er, ep, qw, qx, qy, qz,
+         lx, ly, lz, rx, ry, rz, temp, calib) = _BURST.unpack(raw)  # fmt: skip
+        a, g, m, t, q = ACCEL_MAX_LSB, GYRO_MAX_LSB, MAG_XY_MAX_LSB, _TILT_MAX_LSB, _QUAT_MAX_LSB
+        temp_c = float(temp)
+        lo_c, hi_c = TEMP_RANGE_C
+        last_c = self._last_temp_c
+        if not (
+            -a <= ax <= a and -a <= ay <= a and -a <= az <= a
+            and -a <= lx <= a and -a <= ly <= a and -a <= lz <= a
+            and -a <= rx <= a and -a <= ry <= a and -a <= rz <= a
+            and -g <= gx <= g and -g <= gy <= g and -g <= gz <= g
+            and -m <= mx <= m and -m <= my <= m
+            and -_EULER_MARGIN_LSB <= eh <= _HEADING_MAX_LSB and -t <= er <= t and -t <= ep <= t
+            and lo_c <= temp_c <= hi_c and (last_c is None or abs(temp_c - last_c) != 128)
+            and -q <= qw <= q and -q <= qx <= q and -q <= qy <= q and -q <= qz <= q
+        ):  # fmt: skip
+            self._burst_refusal(raw)
+        w, x, y, z = (
+            qw / QUATERNION_LSB_PER_UNIT,
+            qx / QUATERNION_LSB_PER_UNIT,
+            qy / QUATERNION_LSB_PER_UNIT,
+            qz / QUATERNION_LSB_PER_UNIT,
+        )
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        if norm == 0.0 or abs(norm - 1.0) > self.quat_norm_tol:
+            check_quaternion((w, x, y, z), self.quat_norm_tol)  # raises, naming what is wrong
+        return ImuSample(
+            (w, x, y, z),
+            ((gx / GYRO_LSB_PER_DPS) * _RAD_PER_DEG, (gy / GYRO_LSB_PER_DPS) * _RAD_PER_DEG,
+             (gz / GYRO_LSB_PER_DPS) * _RAD_PER_DEG),
+            (ax / ACCEL_LSB_PER_M_S2, ay / ACCEL_LSB_PER_M_S2, az / ACCEL_LSB_PER_M_S2),
+            (mx / MAG_LSB_PER_UT, my / MAG_LSB_PER_UT, mz / MAG_LSB_PER_UT),
+            (eh / EULER_LSB_PER_DEG, er / EULER_LSB_PER_DEG, ep / EULER_LSB_PER_DEG),
+            (lx / ACCEL_LSB_PER_M_S2, ly / ACCEL_LSB_PER_M_S2, lz / ACCEL_LSB_PER_M_S2),
+            (rx / ACCEL_LSB_PER_M_S2, ry / ACCEL_LSB_PER_M_S2, rz / ACCEL_LSB_PER_M_S2),
+            temp_c,
+            calibration_from_stat(self._confirm_calib(calib)),
+        )  # fmt: skip
+
+    def _burst_refusal(self, raw: bytes) -> None:
+        """Raise the refusal of a burst that failed a range check: the single-register checks, in the
+        order the burst applies them, so its message names the register and the value."""
         for name in ("ACC_DATA", "LIA_DATA", "GRV_DATA"):
             check_range_lsb(name, _burst_slice(raw, name), -ACCEL_MAX_LSB, ACCEL_MAX_LSB)
         check_range_lsb("GYR_DATA", _burst_slice(raw, "GYR_DATA"), -GYRO_MAX_LSB, GYRO_MAX_LSB)
         _check_mag(_burst_slice(raw, "MAG_DATA"))
         _check_euler(_burst_slice(raw, "EUL_DATA"))
-        temp_c = temperature_c_from_raw(_burst_slice(raw, "TEMP")[0])
-        check_temperature(temp_c, self._last_temp_c)
-        return ImuSample(
-            quaternion_wxyz=self._quat(_burst_slice(raw, "QUA_DATA")),
-            gyro_rad_s=gyro_rad_s_from_raw(_burst_slice(raw, "GYR_DATA")),
-            accel_m_s2=accel_m_s2_from_raw(_burst_slice(raw, "ACC_DATA")),
-            mag_ut=mag_ut_from_raw(_burst_slice(raw, "MAG_DATA")),
-            euler_deg=euler_deg_from_raw(_burst_slice(raw, "EUL_DATA")),
-            linear_accel_m_s2=accel_m_s2_from_raw(_burst_slice(raw, "LIA_DATA")),
-            gravity_m_s2=accel_m_s2_from_raw(_burst_slice(raw, "GRV_DATA")),
-            temperature_c=temp_c,
-            calibration=calibration_from_stat(self._confirm_calib(_burst_slice(raw, "CALIB_STAT")[0])),
-        )
+        check_temperature(temperature_c_from_raw(_burst_slice(raw, "TEMP")[0]), self._last_temp_c)
+        self._quat(_burst_slice(raw, "QUA_DATA"))
+        raise AssertionError("a burst failed a range check that no single-register check refuses")
 
     def _confirm_calib(self, byte: int) -> int:
         """CALIB_STAT changes rarely: a changed value must match a stable single-byte re-read.

@@ -7,6 +7,9 @@ A transport moves raw register bytes and retries its own link-level failures (I2
 
 from __future__ import annotations
 
+import functools
+import os
+import select
 from collections.abc import Callable
 from typing import Protocol, TypeVar
 
@@ -120,8 +123,35 @@ RETRYABLE_STATUS = frozenset(
 MAX_GARBAGE_BYTES = 2 * UART_MAX_LENGTH  # bytes skipped while looking for a reply header
 
 
+def _header_at(buf: bytes | bytearray) -> int:
+    """Index of the first reply header byte (BB or EE) in ``buf``, -1 if there is none."""
+    ok, status = buf.find(UART_READ_OK), buf.find(UART_STATUS)
+    if ok < 0 or 0 <= status < ok:
+        return status
+    return ok
+
+
+@functools.lru_cache(maxsize=64)
+def _read_frame(register: int, length: int) -> bytes:
+    """The read request for a span, checked and built once (the hot path sends the same one 60 times a
+    second); a bad span raises, and errors are not cached."""
+    _check_span(register, length, UART_MAX_LENGTH)
+    return uart_read_frame(register, length)
+
+
 class BNO055UART:
-    """UART transport (115200 8N1). ``port`` is a device path or an open ``serial.Serial``."""
+    """UART transport (115200 8N1). ``port`` is a device path or an open ``serial.Serial``.
+
+    One exchange is: drop whatever is waiting (stale replies, garbage), send the frame, receive one
+    reply. On a plain pyserial POSIX port the reply is received from the port's descriptor directly:
+    wait until it is readable, then read as much of the reply as has arrived, up to the longest reply
+    this request can get (``BB len data``: a status reply ``EE s`` is shorter and arrives whole, and
+    nothing else comes before the next request). A reply that is there in full costs one ``select``
+    and one ``read``; pyserial's ``read(n)`` loops both in Python and is called twice per reply. The
+    request goes out with one ``write`` (pyserial's adds a ``select`` for writability). A port of
+    another kind, or a subclass that replaces ``read`` or ``write``, is used through those methods.
+    ``timeout_s`` bounds each wait for more bytes of a reply.
+    """
 
     def __init__(
         self,
@@ -142,13 +172,26 @@ class BNO055UART:
             self.serial = port
             self.serial.timeout = timeout_s
             self._owns_port = False
+        # pyserial's own POSIX read/write, which the transport may replace by system calls on its fd
+        kind = type(self.serial)
+        posix = serial.Serial.__module__ == "serial.serialposix"
+        self._direct_read = posix and getattr(kind, "read", None) is serial.Serial.read
+        self._direct_write = posix and getattr(kind, "write", None) is serial.Serial.write
         self.retries = 0  # exchanges repeated because of overruns, timeouts or garbage
 
     def read(self, register: int, length: int, *, attempts: int | None = None) -> bytes:
-        _check_span(register, length, UART_MAX_LENGTH)
-        frame = uart_read_frame(register, length)
-        what = f"read {length} B at 0x{register:02X}"
-        return self._exchange(frame, lambda: self._read_reply(length), what, attempts)
+        frame = _read_frame(register, length)
+        n = self.attempts if attempts is None else _check_attempts(attempts)
+        last = ""
+        for i in range(n):
+            if i:
+                self.retries += 1
+            self._send(frame)
+            try:
+                return self._read_reply(length)
+            except _Retry as exc:
+                last = str(exc)
+        raise ChipIOError(f"BNO055 UART: read {length} B at 0x{register:02X} failed {n} times, last: {last}")
 
     def write(self, register: int, data: bytes, *, ack: bool = True) -> None:
         _check_span(register, len(data), UART_MAX_LENGTH)
@@ -158,45 +201,101 @@ class BNO055UART:
             self.serial.write(frame)
             self.serial.flush()
             return
-        self._exchange(frame, self._read_ack, f"write {len(data)} B at 0x{register:02X}", None)
+        n = self.attempts
+        last = ""
+        for i in range(n):
+            if i:
+                self.retries += 1
+            self._send(frame)
+            try:
+                return self._read_ack()
+            except _Retry as exc:
+                last = str(exc)
+        raise ChipIOError(
+            f"BNO055 UART: write {len(data)} B at 0x{register:02X} failed {n} times, last: {last}"
+        )
 
     def close(self) -> None:
         if self._owns_port:
             self.serial.close()
 
-    # -- one exchange: send a frame, parse the reply, retry transient failures -------------------------
-    def _exchange(self, frame: bytes, parse: Callable[[], T], what: str, attempts: int | None) -> T:
-        n = self.attempts if attempts is None else _check_attempts(attempts)
-        last = ""
-        for i in range(n):
-            if i:
-                self.retries += 1
-            self.serial.reset_input_buffer()  # drop stale replies and garbage
-            self.serial.write(frame)
+    # -- one exchange: send a frame, receive its reply --------------------------------------------------
+    def _send(self, frame: bytes) -> None:
+        port = self.serial
+        port.reset_input_buffer()  # drop stale replies and garbage
+        fd = port.fd if self._direct_write else None
+        if fd is None:
+            port.write(frame)
+            return
+        try:
+            sent = os.write(fd, frame)
+        except BlockingIOError:  # the output queue is full: let pyserial wait for room
+            sent = 0
+        if sent < len(frame):
+            port.write(frame[sent:])
+
+    def _chunk(self, fd: int, most: int) -> bytes:
+        """What has arrived on ``fd``, at most ``most`` bytes, after waiting up to ``timeout_s`` for
+        anything (b"" when nothing came). pyserial opens the port non-blocking with VMIN = VTIME = 0."""
+        while True:
+            if not select.select((fd,), (), (), self.timeout_s)[0]:
+                return b""
             try:
-                return parse()
-            except _Retry as exc:
-                last = str(exc)
-        raise ChipIOError(f"BNO055 UART: {what} failed {n} times, last: {last}")
+                data = os.read(fd, most)
+            except (BlockingIOError, InterruptedError):
+                continue  # readable a moment ago, empty now: wait again
+            except OSError as exc:
+                raise serial.SerialException(f"read failed: {exc}") from exc
+            if not data:  # as pyserial: a vanished device reads as ready and empty
+                raise serial.SerialException("device reports readiness to read but returned no data")
+            return data
 
-    def _read_exact(self, n: int, what: str) -> bytes:
-        data = self.serial.read(n)
-        if len(data) != n:
-            raise _Retry(f"timeout after {self.timeout_s} s waiting for {what} ({len(data)} of {n} bytes)")
-        return bytes(data)
+    def _take(self, least: int, most: int, what: str) -> bytes:
+        """At least ``least`` (at most ``most``) further bytes of the reply, or ``_Retry`` on a timeout."""
+        fd = self.serial.fd if self._direct_read else None
+        if fd is None:
+            data = bytes(self.serial.read(least))
+        else:
+            data = self._chunk(fd, most)
+            while data and len(data) < least:
+                more = self._chunk(fd, most - len(data))
+                if not more:
+                    break
+                data += more
+        if len(data) < least:
+            raise _Retry(
+                f"timeout after {self.timeout_s} s waiting for {what} ({len(data)} of {least} bytes)"
+            )
+        return data
 
-    def _read_head(self) -> tuple[int, int]:
-        """The next reply's header (BB or EE) and the byte after it (the length, or the status), read in
-        one call, skipping line garbage before the header (the reply's first two bytes are always these
-        two, so one read instead of two saves a system call and a Python round per exchange)."""
-        head = self._read_exact(2, "a reply header")
+    def _next_reply(self, length: int) -> tuple[int, int, bytes]:
+        """The next reply as (header, the byte after it, data). ``length`` is the data a read expects (0 for
+        a write's acknowledgement); data are read only for a ``BB`` reply of that length. Line garbage
+        before the header is skipped, at most MAX_GARBAGE_BYTES of it; nothing past the longest reply
+        the request can get (``2 + length`` bytes) is read."""
+        size = 2 + length
+        first = self._take(2, size, "a reply header")
+        if len(first) == size and first[0] == UART_READ_OK and first[1] == length:
+            return UART_READ_OK, length, first[2:]  # the whole reply in one read: the usual case
+        buf = bytearray(first)
         skipped = 0
-        while head[0] not in (UART_READ_OK, UART_STATUS):
-            skipped += 1
-            if skipped >= MAX_GARBAGE_BYTES:
-                raise _Retry(f"no reply header in {MAX_GARBAGE_BYTES} bytes of garbage")
-            head = head[1:] + self._read_exact(1, "a reply header")
-        return head[0], head[1]
+        while True:
+            at = 0 if buf[0] in (UART_READ_OK, UART_STATUS) else _header_at(buf)
+            if at:  # garbage in front (all of it when at is -1)
+                drop = len(buf) if at < 0 else at
+                skipped += drop
+                if skipped >= MAX_GARBAGE_BYTES:
+                    raise _Retry(f"no reply header in {MAX_GARBAGE_BYTES} bytes of garbage")
+                del buf[:drop]
+            if len(buf) >= 2:
+                break
+            buf += self._take(2 - len(buf), size - len(buf), "a reply header")
+        header, second = buf[0], buf[1]
+        if header != UART_READ_OK or second != length or not length:
+            return header, second, b""
+        while len(buf) < size:
+            buf += self._take(size - len(buf), size - len(buf), "the data")
+        return header, second, bytes(buf[2:size])
 
     @staticmethod
     def _check_status(code: int) -> int:
@@ -205,7 +304,7 @@ class BNO055UART:
         return code
 
     def _read_reply(self, length: int) -> bytes:
-        header, second = self._read_head()
+        header, second, data = self._next_reply(length)
         if header == UART_STATUS:
             code = self._check_status(second)
             if code == UartStatus.WRITE_SUCCESS:  # a late ack of an earlier, retried write
@@ -213,10 +312,10 @@ class BNO055UART:
             raise ChipIOError(f"BNO055 UART read refused: status 0x{code:02X} {uart_status_name(code)}")
         if second != length:  # garbage or a lost byte: the frame boundary is unknown, start over
             raise _Retry(f"reply length {second}, expected {length}")
-        return self._read_exact(length, "the data")
+        return data
 
     def _read_ack(self) -> None:
-        header, second = self._read_head()
+        header, second, _ = self._next_reply(0)
         if header != UART_STATUS:
             raise _Retry("a read reply (BB) where a write acknowledgement (EE) was expected")
         code = self._check_status(second)

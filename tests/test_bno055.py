@@ -650,3 +650,101 @@ def test_confirmed_burst_never_returns_a_corrupted_sample_then_recovers(
     assert refused >= 1 and (accepted >= 1 or rate == 1.0)
     bus.clear_faults()
     assert imu.read_all() == good
+
+
+def _burst(
+    *,
+    acc: tuple[int, int, int] = (0, 0, -981),
+    mag: tuple[int, int, int] = (352, -48, 640),
+    gyr: tuple[int, int, int] = (16, -32, 0),
+    eul: tuple[int, int, int] = (1440, 2880, -720),
+    qua: tuple[int, int, int, int] = (16384, 0, 0, 0),
+    lia: tuple[int, int, int] = (50, -25, 0),
+    grv: tuple[int, int, int] = (0, 0, -981),
+    temp: int = 0xE7,
+    calib: int = 0x3C,
+    page: int = 0,
+) -> bytes:
+    """A burst (PAGE_ID, 0x08..0x35) from raw register values, packed register by register."""
+    raw = bytes([page]) + i16(*acc, *mag, *gyr, *eul, *qua, *lia, *grv) + bytes([temp, calib])
+    assert len(raw) == BURST_LENGTH
+    return raw
+
+
+def test_burst_decodes_to_datasheet_units() -> None:
+    """One 47-byte burst in the datasheet's units: accel/gravity 1 m/s^2 = 100 LSB, mag 1 uT = 16 LSB,
+    gyro 1 dps = 16 LSB, Euler 1 deg = 16 LSB, quaternion 1 = 2^14 LSB, TEMP int8 C, CALIB_STAT 0x3C."""
+    dev = _scripted({BURST_START: [_burst()], 0x35: [b"\x3c"]})
+    s = dev.read_all()
+    assert s.accel_m_s2 == (0.0, 0.0, -9.81)
+    assert s.mag_ut == (22.0, -3.0, 40.0)
+    assert s.gyro_rad_s == (math.radians(1.0), math.radians(-2.0), 0.0)
+    assert s.euler_deg == (90.0, 180.0, -45.0)
+    assert s.quaternion_wxyz == (1.0, 0.0, 0.0, 0.0)
+    assert s.linear_accel_m_s2 == (0.5, -0.25, 0.0)
+    assert s.gravity_m_s2 == (0.0, 0.0, -9.81)
+    assert s.temperature_c == -25.0  # 0xE7
+    assert s.calibration == {"sys": 0, "gyro": 3, "accel": 3, "mag": 0}
+    # the same doubles as the single-register decoders (one unpack of the burst, not a second formula)
+    raw = _burst()
+    assert s.gyro_rad_s == gyro_rad_s_from_raw(raw[13:19])
+    assert s.accel_m_s2 == accel_m_s2_from_raw(raw[1:7]) and s.euler_deg == euler_deg_from_raw(raw[19:25])
+    assert s.quaternion_wxyz == quaternion_wxyz_from_raw(raw[25:33]) and s.mag_ut == mag_ut_from_raw(
+        raw[7:13]
+    )
+
+
+def test_burst_at_the_full_scales_is_accepted() -> None:
+    edge = round(16 * 9.80665 * 100)  # +-16 g = 15691 LSB
+    half = round(16384 * math.sqrt(0.5))
+    raw = _burst(
+        acc=(edge, -edge, 0),
+        lia=(-edge, 0, edge),
+        grv=(0, edge, -edge),
+        gyr=(32000, -32000, 0),  # +-2000 dps
+        mag=(20800, -20800, 32767),  # +-1300 uT on x/y; z is not limited
+        eul=(5760 + 16, 2880 + 16, -2880 - 16),  # 360 and +-180 deg, one degree of margin
+        qua=(half, 0, -half, 0),
+        temp=85,
+    )
+    s = _scripted({BURST_START: [raw], 0x35: [b"\x3c"]}).read_all()
+    assert s.accel_m_s2 == (156.91, -156.91, 0.0) and s.gyro_rad_s[0] == pytest.approx(math.radians(2000))
+    assert (
+        s.mag_ut[:2] == (1300.0, -1300.0)
+        and s.euler_deg == (361.0, 181.0, -181.0)
+        and s.temperature_c == 85.0
+    )
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"acc": (0, 981 - 32768, 0)}, "ACC_DATA[1] = -31787 LSB"),  # bit 7 set in a high byte
+        ({"lia": (0, 0, 15692)}, "LIA_DATA[2] = 15692 LSB"),
+        ({"grv": (-15692, 0, 0)}, "GRV_DATA[0] = -15692 LSB"),
+        ({"gyr": (0, 0, 32001)}, "GYR_DATA[2] = 32001 LSB"),
+        ({"mag": (0, 20801, 0)}, "mag[1] = 20801 LSB"),
+        ({"eul": (-17, 0, 0)}, "Euler heading -17 LSB"),
+        ({"eul": (0, 0, 2897)}, "Euler pitch 2897 LSB"),
+        ({"temp": 0x99}, "temperature -103 C"),  # 25 C with bit 7 set
+        ({"qua": (16384 + 65, 0, 0, 0)}, "QUA_DATA[0] = 16449 LSB"),
+        ({"qua": (16384, 0, 0, 4000)}, "quaternion norm"),
+        ({"page": 0x80}, "PAGE_ID sentinel read 0x80"),
+        # two at once: named in the order the single reads check them (accelerations first)
+        ({"gyr": (0, 0, 32001), "grv": (0, -15692, 0)}, "GRV_DATA[1]"),
+    ],
+)
+def test_each_burst_check_refuses_and_names_the_register(fields: dict[str, object], message: str) -> None:
+    bad, good = _burst(**fields), _burst()  # type: ignore[arg-type]  # the parametrised fields
+    dev = _scripted({BURST_START: [bad, good], 0x35: [b"\x3c"]})
+    assert dev.read_all().quaternion_wxyz == (1.0, 0.0, 0.0, 0.0)  # refused once, then read again
+    assert dev.stats.corrupt_reads == 1 and message in dev.stats.last_error
+    dev = _scripted({BURST_START: [bad], 0x35: [b"\x3c"]})  # corrupted every time: never returned
+    with pytest.raises(CorruptReading, match="burst"):
+        dev.read_all()
+
+
+def test_burst_of_an_unfused_quaternion_is_not_ready() -> None:
+    dev = _scripted({BURST_START: [_burst(qua=(0, 0, 0, 0))], 0x35: [b"\x3c"]})
+    with pytest.raises(NotReady, match="all zero"):
+        dev.read_all()

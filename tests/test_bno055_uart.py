@@ -8,8 +8,13 @@ reset is stamped before the driver's virtual 650 ms wait starts, and begin() cos
 from __future__ import annotations
 
 import math
+import os
+import select
+import threading
 import time
+import tty
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 import serial
@@ -284,3 +289,130 @@ def test_deterministic_refusals_are_not_retried() -> None:
     port = _ScriptedSerial([b"\xee\x07", b"\xee\x01"])
     BNO055UART(port).write(0x3D, b"\x0c")  # type: ignore[arg-type]  # a scripted stand-in for serial.Serial
     assert port.sent == [bytes.fromhex("AA003D010C")] * 2
+
+
+class _ScriptedPty:
+    """A real pseudo-terminal whose far end answers each 4-byte read frame with the next scripted reply,
+    written ``piece`` bytes at a time, each after the wire time of the bytes before it at 115200 bit/s
+    (10 bits a byte): how a real UART's reply reaches the host, over milliseconds and in pieces."""
+
+    BYTE_S = 10 / 115200
+
+    def __init__(self, replies: list[bytes], piece: int) -> None:
+        self.replies = list(replies)
+        self.piece = piece
+        self.frames: list[bytes] = []
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._master)
+        tty.setraw(self._slave)
+        self.port_name = os.ttyname(self._slave)
+        self._stop_r, self._stop_w = os.pipe()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        rx = b""
+        while True:
+            ready, _, _ = select.select([self._master, self._stop_r], [], [])
+            if self._stop_r in ready:
+                return
+            rx += os.read(self._master, 64)
+            while len(rx) >= 4:
+                self.frames.append(rx[:4])
+                rx = rx[4:]
+                reply = self.replies.pop(0) if self.replies else b""
+                for i in range(0, len(reply), self.piece):
+                    time.sleep(self.piece * self.BYTE_S)  # the piece's wire time, not a synchronisation
+                    os.write(self._master, reply[i : i + self.piece])
+
+    def __enter__(self) -> _ScriptedPty:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        os.write(self._stop_w, b"x")
+        self._thread.join(timeout=2.0)
+        for fd in (self._master, self._slave, self._stop_r, self._stop_w):
+            os.close(fd)
+
+
+BURST_REPLY = bytes([0xBB, 47]) + bytes(range(47))
+
+
+@pytest.mark.parametrize("piece", [1, 5, 64])
+@pytest.mark.parametrize(
+    ("replies", "frames"),
+    [
+        ([b"\xbb\x01\xa0"], 1),
+        ([b"\x13\x37\x00\xbb\x01\xa0"], 1),  # garbage before the header is skipped
+        ([bytes(range(0x10, 0x40)) + b"\xbb\x01\xa0"], 1),  # more garbage than the reply is long
+        ([b"\xee\x07", b"\xee\x07", b"\xbb\x01\xa0"], 3),  # BUS_OVER_RUN_ERROR retried
+        ([b"\xee\x01", b"\xbb\x01\xa0"], 2),  # a stale write ack is not a read reply
+        ([b"\x42\xee\x0a", b"\xbb\x01\xa0"], 2),  # garbage, then RECEIVE_CHARACTER_TIMEOUT: retried
+        ([b"\xbb\x02\xa0\x00", b"\xbb\x01\xa0"], 2),  # wrong length: resend
+        ([b"", b"\xbb\x01", b"\xbb\x01\xa0"], 3),  # silence, then a truncated reply: timeouts
+    ],
+)
+def test_read_reply_parsing_on_a_real_port(replies: list[bytes], frames: int, piece: int) -> None:
+    """The same replies as above through a real pty and pyserial port (the transport's direct reads of
+    the port's descriptor), whole or arriving in pieces."""
+    with _ScriptedPty(replies, piece) as pty:
+        transport = BNO055UART(pty.port_name, timeout_s=0.05)
+        try:
+            assert transport.read(0x00, 1) == b"\xa0"
+        finally:
+            transport.close()
+    assert pty.frames == [bytes.fromhex("AA010001")] * frames
+    assert transport.retries == frames - 1
+
+
+@pytest.mark.parametrize("piece", [1, 16, 64])
+def test_a_burst_reply_arriving_in_pieces_is_assembled(piece: int) -> None:
+    with _ScriptedPty([BURST_REPLY], piece) as pty:
+        transport = BNO055UART(pty.port_name, timeout_s=0.05)
+        try:
+            assert transport.read(0x07, 47) == BURST_REPLY[2:]
+        finally:
+            transport.close()
+    assert transport.retries == 0
+
+
+def test_a_refusal_on_a_real_port_is_not_retried() -> None:
+    with _ScriptedPty([b"\xee\x04"], 1) as pty:
+        transport = BNO055UART(pty.port_name, timeout_s=0.05)
+        try:
+            with pytest.raises(ChipIOError, match="REGMAP_INVALID_ADDRESS"):
+                transport.read(0x00, 1)
+        finally:
+            transport.close()
+    assert len(pty.frames) == 1
+
+
+def test_a_whole_reply_costs_one_wait_and_one_read(
+    link: FakeBNO055UART, imu: BNO055, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """On a plain pyserial port a reply that has arrived whole is taken with one select and one read of
+    the descriptor (pyserial's read(n) is a loop of both, called once for the header, once for the data),
+    and never more than the reply: the read asks for at most 2 + 47 bytes."""
+    transport = imu.transport
+    assert isinstance(transport, BNO055UART)
+    transport.read(0x07, 47)  # warm: the emulator has answered at least once
+    fd = transport.serial.fd
+    calls: list[tuple[str, int]] = []
+    real_select, real_read = select.select, os.read
+
+    def counted_select(rlist: Any, *rest: Any) -> Any:
+        if fd in rlist:  # the emulator's thread selects and reads too: count only the port's side
+            calls.append(("select", 0))
+        return real_select(rlist, *rest)
+
+    def counted_read(at: int, n: int) -> bytes:
+        if at == fd:
+            calls.append(("read", n))
+        return real_read(at, n)
+
+    monkeypatch.setattr(select, "select", counted_select)
+    monkeypatch.setattr(os, "read", counted_read)
+    data = transport.read(0x07, 47)
+    monkeypatch.undo()
+    assert len(data) == 47 and data[0] == 0  # PAGE_ID 0 first
+    assert calls == [("select", 0), ("read", 49)]
