@@ -25,6 +25,7 @@ defaults to ``R(q)^T`` of a fixed world field. Euler angles are the Z-Y-X decomp
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 import threading
@@ -83,10 +84,10 @@ _PAGE_READ_ONLY = (_addresses(PAGE0, read_only=True), _addresses(PAGE1, read_onl
 # -- pure helpers -------------------------------------------------------------------------------------
 def _vector(name: str, values: Sequence[float], n: int) -> tuple[float, ...]:
     try:
-        out = tuple(float(v) for v in values)
+        out = tuple(map(float, values))
     except TypeError:
         raise ValueError(f"{name} must be a sequence of {n} numbers, got {values!r}") from None
-    if len(out) != n or not all(math.isfinite(v) for v in out):
+    if len(out) != n or not all(map(math.isfinite, out)):
         raise ValueError(f"{name} must be {n} finite numbers, got {values!r}")
     return out
 
@@ -131,6 +132,65 @@ def euler_deg_from_quaternion(q: Sequence[float]) -> tuple[float, float, float]:
     return math.degrees(yaw) % 360.0, math.degrees(roll), math.degrees(pitch)
 
 
+def _body_from_world_r(r: tuple[tuple[float, ...], ...], v: Sequence[float]) -> tuple[float, float, float]:
+    """:func:`body_from_world` with the rotation matrix already computed (R^T v, the same sums)."""
+    v0, v1, v2 = v
+    return (
+        r[0][0] * v0 + r[1][0] * v1 + r[2][0] * v2,
+        r[0][1] * v0 + r[1][1] * v1 + r[2][1] * v2,
+        r[0][2] * v0 + r[1][2] * v1 + r[2][2] * v2,
+    )
+
+
+def _rounded(values: Sequence[float], lsb_per_unit: float) -> tuple[int, ...]:
+    """Register LSBs of physical values, as :func:`_int16` rounds them (its range check is the pack's)."""
+    return tuple([round(v * lsb_per_unit) for v in values])
+
+
+@functools.lru_cache(maxsize=256)
+def _calib_stat(levels: tuple[int, int, int, int]) -> int:
+    """CALIB_STAT for (sys, gyro, accel, mag) levels, encoded by the register map once per value."""
+    s, g, a, m = levels
+    return PAGE0["CALIB_STAT"].encode(sys=s, gyro=g, accel=a, mag=m)
+
+
+def _name_the_overflow(
+    sensors: frozenset[str],
+    mode: OperationMode,
+    q: Sequence[float],
+    gyro_rad_s: Sequence[float],
+    accel: Sequence[float],
+    mag: Sequence[float],
+    gravity: Sequence[float],
+) -> None:
+    """Pack the data vectors one register at a time, in address order, so that the first one that does
+    not fit its int16 register raises the ValueError that names it."""
+    if "acc" in sensors:
+        _pack("accel", accel, ACCEL_LSB_PER_M_S2)
+    if "mag" in sensors:
+        _pack("mag", mag, MAG_LSB_PER_UT)
+    if "gyr" in sensors:
+        _pack("gyro", [math.degrees(c) for c in gyro_rad_s], GYRO_LSB_PER_DPS)
+    if mode in FUSION_MODES:
+        _pack("euler", euler_deg_from_quaternion(q), EULER_LSB_PER_DEG)
+        _pack("quaternion", q, QUATERNION_LSB_PER_UNIT)
+        _pack("lia", [a - g for a, g in zip(accel, gravity)], ACCEL_LSB_PER_M_S2)
+        _pack("gravity", gravity, ACCEL_LSB_PER_M_S2)
+
+
+# The data vectors 0x08..0x33 (ACC, MAG, GYR, EUL, QUA, LIA, GRV) are contiguous int16s: one pack.
+_DATA_NAMES = ("ACC_DATA", "MAG_DATA", "GYR_DATA", "EUL_DATA", "QUA_DATA", "LIA_DATA", "GRV_DATA")
+_DATA_START = PAGE0["ACC_DATA"].address
+_DATA_BLOCK = struct.Struct("<" + "".join(f"{PAGE0[n].width_bytes // 2}h" for n in _DATA_NAMES))
+assert _DATA_START + _DATA_BLOCK.size == PAGE0["TEMP"].address, "data vectors must be contiguous"
+_ZERO3, _ZERO4 = (0, 0, 0), (0, 0, 0, 0)
+_GRAVITY_NED = (0.0, 0.0, -GRAVITY_M_S2)
+_TEMP, _CALIB_STAT, _ST_RESULT, _SYS_STATUS = (
+    PAGE0[n].address for n in ("TEMP", "CALIB_STAT", "ST_RESULT", "SYS_STATUS")
+)
+_ST_RESULT_RESET = PAGE0["ST_RESULT"].reset
+
+
 class FakeBNO055:
     """Emulated BNO055: ``i2c_write``/``i2c_read`` (FakeChip) and ``read_block``/``write_block`` (UART)."""
 
@@ -155,6 +215,7 @@ class FakeBNO055:
         self._source: Callable[[], Mapping[str, Any]] | None = None
         self._source_cache: dict[str, Any] = {}
         self._source_tick: int | None = None
+        self._source_checked: dict[str, Any] | None = None  # _source_cache's values, checked
         self._quat: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0)
         self._gyro_rad_s: tuple[float, ...] = (0.0, 0.0, 0.0)
         self._accel_m_s2: tuple[float, ...] | None = None  # None: at rest, equals gravity
@@ -343,35 +404,46 @@ class FakeBNO055:
         return image
 
     def _fill_data(self, image: bytearray) -> None:
+        """The computed registers: the seven data vectors (one pack over 0x08..0x33; zeros for a sensor
+        the mode does not run and for fusion outputs outside the fusion modes), TEMP, CALIB_STAT,
+        ST_RESULT, SYS_STATUS. The emulator's thread does this for every burst the driver reads, so it
+        is written out (one rotation matrix, one pack) rather than built from per-register helpers."""
         values = self._current()
         settled = self.clock.monotonic() >= self._mode_ready_s
         mode = self._mode if settled else OperationMode.CONFIG
         sensors = MODE_SENSORS[mode]
         q = values["quaternion_wxyz"]
-        gravity = body_from_world(q, (0.0, 0.0, -GRAVITY_M_S2))
+        r = rotation_matrix_wxyz(q)
+        gravity = _body_from_world_r(r, _GRAVITY_NED)
         accel = values["accel_m_s2"] if values["accel_m_s2"] is not None else gravity
-        mag = values["mag_ut"] if values["mag_ut"] is not None else body_from_world(q, WORLD_FIELD_NED_UT)
-        blocks: dict[str, bytes] = {}
-        if "acc" in sensors:
-            blocks["ACC_DATA"] = _pack("accel", accel, ACCEL_LSB_PER_M_S2)
-        if "mag" in sensors:
-            blocks["MAG_DATA"] = _pack("mag", mag, MAG_LSB_PER_UT)
-        if "gyr" in sensors:
-            gyro_dps = [math.degrees(c) for c in values["gyro_rad_s"]]
-            blocks["GYR_DATA"] = _pack("gyro", gyro_dps, GYRO_LSB_PER_DPS)
+        mag = values["mag_ut"] if values["mag_ut"] is not None else _body_from_world_r(r, WORLD_FIELD_NED_UT)
+        acc_lsb = _rounded(accel, ACCEL_LSB_PER_M_S2) if "acc" in sensors else _ZERO3
+        mag_lsb = _rounded(mag, MAG_LSB_PER_UT) if "mag" in sensors else _ZERO3
+        gyr = values["gyro_rad_s"]
+        gyr_lsb = (
+            _rounded((math.degrees(gyr[0]), math.degrees(gyr[1]), math.degrees(gyr[2])), GYRO_LSB_PER_DPS)
+            if "gyr" in sensors
+            else _ZERO3
+        )
         if mode in FUSION_MODES:
-            blocks["EUL_DATA"] = _pack("euler", euler_deg_from_quaternion(q), EULER_LSB_PER_DEG)
-            blocks["QUA_DATA"] = _pack("quaternion", q, QUATERNION_LSB_PER_UNIT)
-            blocks["LIA_DATA"] = _pack("lia", [a - g for a, g in zip(accel, gravity)], ACCEL_LSB_PER_M_S2)
-            blocks["GRV_DATA"] = _pack("gravity", gravity, ACCEL_LSB_PER_M_S2)
-        for name in ("ACC_DATA", "MAG_DATA", "GYR_DATA", "EUL_DATA", "QUA_DATA", "LIA_DATA", "GRV_DATA"):
-            reg = PAGE0[name]
-            image[reg.address : reg.address + reg.width_bytes] = blocks.get(name, bytes(reg.width_bytes))
-        image[_R0["TEMP"]] = values["temperature_c"] & 0xFF
-        s, g, a, m = values["calibration"]
-        image[_R0["CALIB_STAT"]] = PAGE0["CALIB_STAT"].encode(sys=s, gyro=g, accel=a, mag=m)
-        image[_R0["ST_RESULT"]] = PAGE0["ST_RESULT"].reset
-        image[_R0["SYS_STATUS"]] = self._sys_status(mode)
+            eul_lsb = _rounded(euler_deg_from_quaternion(q), EULER_LSB_PER_DEG)
+            qua_lsb = _rounded(q, QUATERNION_LSB_PER_UNIT)
+            lia = (accel[0] - gravity[0], accel[1] - gravity[1], accel[2] - gravity[2])
+            lia_lsb = _rounded(lia, ACCEL_LSB_PER_M_S2)
+            grv_lsb = _rounded(gravity, ACCEL_LSB_PER_M_S2)
+        else:
+            eul_lsb, qua_lsb, lia_lsb, grv_lsb = _ZERO3, _ZERO4, _ZERO3, _ZERO3
+        try:
+            _DATA_BLOCK.pack_into(
+                image, _DATA_START, *acc_lsb, *mag_lsb, *gyr_lsb, *eul_lsb, *qua_lsb, *lia_lsb, *grv_lsb
+            )
+        except struct.error:  # a value beyond int16: the per-register packs name it (ValueError)
+            _name_the_overflow(sensors, mode, q, gyr, accel, mag, gravity)
+            raise
+        image[_TEMP] = values["temperature_c"] & 0xFF
+        image[_CALIB_STAT] = _calib_stat(values["calibration"])
+        image[_ST_RESULT] = _ST_RESULT_RESET
+        image[_SYS_STATUS] = self._sys_status(mode)
 
     @staticmethod
     def _sys_status(mode: OperationMode) -> int:
@@ -394,15 +466,20 @@ class FakeBNO055:
         tick = math.floor(self.clock.monotonic() * FUSION_OUTPUT_HZ)
         if tick != self._source_tick:
             self._source_cache, self._source_tick = dict(self._source()), tick
+            self._source_checked = None
         supplied = self._source_cache
-        unknown = set(supplied) - SOURCE_KEYS
-        if unknown:
-            raise ValueError(f"BNO055 source keys {sorted(unknown)} unknown; expected {sorted(SOURCE_KEYS)}")
-        for key, value in supplied.items():
-            if key == "offsets":
-                self._fusion_offsets(value)
-                continue
-            values[key] = self._checked(key, value)
+        checked = self._source_checked
+        if checked is None:  # the update's values, checked once (the checks are pure; a failure repeats)
+            unknown = set(supplied) - SOURCE_KEYS
+            if unknown:
+                raise ValueError(
+                    f"BNO055 source keys {sorted(unknown)} unknown; expected {sorted(SOURCE_KEYS)}"
+                )
+            checked = {key: self._checked(key, value) for key, value in supplied.items() if key != "offsets"}
+            self._source_checked = checked
+        if "offsets" in supplied:  # applied at every read: whether they land depends on the mode now
+            self._fusion_offsets(supplied["offsets"])
+        values.update(checked)
         return values
 
     def _fusion_offsets(self, profile: bytes) -> None:
@@ -431,7 +508,8 @@ class FakeBNO055:
     @staticmethod
     def _unit_quaternion(q: Sequence[float]) -> tuple[float, ...]:
         vec = _vector("quaternion_wxyz", q, 4)
-        norm = math.sqrt(sum(c * c for c in vec))
+        w, x, y, z = vec
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
         if norm < 1e-9:
             raise ValueError(f"quaternion {q!r} has zero norm")
         return tuple(c / norm for c in vec)
