@@ -1,8 +1,9 @@
 """TI ADS1115 16-bit ADC driver: single-shot reads of the single-ended inputs, channel scans, continuous mode.
 
 Careful read (the default, for slow sensors): write the config word (OS=1 starts the conversion), read it
-straight back to check that the chip took the word and is converting, wait one conversion time (1/DR) on
-the injected clock, poll the OS bit until it reads 1 (idle), then read the conversion register. Every read
+straight back to check that the chip took the word and is converting, wait the start-up and one nominal
+conversion time (1/DR) from the write on the injected clock (one sleep: a chip at its nominal rate is then
+done), poll the OS bit until it reads 1 (idle), then read the conversion register. Every read
 of the config register is compared with the word written (all bits but OS read back as written), which
 catches a stuck bus or bit errors on those reads. 7 bus segments per channel (1.85 ms at 100 kHz).
 
@@ -22,15 +23,16 @@ result cannot be detected: the chip sends no checksum.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from functools import lru_cache
+from typing import NamedTuple, TypeVar
 
 from smbus2 import i2c_msg  # the message type of i2c_rdwr (smbus2 and sim.fakebus.FakeBus)
 
 from drivers import ads1115_registers as regs
 from drivers.bus import I2CBus
 from drivers.clock import SYSTEM_CLOCK, Clock
-from drivers.errors import ChipIOError, CorruptReading, NotReady
+from drivers.errors import ChipIOError, CorruptReading, DriverError, NotReady
 from drivers.regmap import Register, to_signed
 from drivers.retry import with_retries
 
@@ -45,6 +47,18 @@ DATA_RATE_TOLERANCE = 0.10
 # datasheet's single-shot section says the device "powers up in approximately 25 us". The larger is used.
 SINGLE_SHOT_STARTUP_S = 110e-6
 VERIFY_MODES = ("careful", "lean")
+MAX_SCAN_PLANS = 16  # distinct (channels, range, rate) scans kept prepared per chip; the service uses 2
+_CONFIG_ADDRESS = regs.CONFIG.address
+_CONVERSION_ADDRESS = regs.CONVERSION.address
+T = TypeVar("T")
+
+
+class _ScanPlan(NamedTuple):
+    """One scan's arguments, validated, with what each of its reads needs."""
+
+    reads: tuple[tuple[int, int, tuple[int, ...]], ...]  # (channel, config word, its bytes) in scan order
+    lean_wait_s: float  # worst_case_conversion_s at the scan's rate
+    low_code: int  # min_single_ended_code at the scan's range
 
 
 @lru_cache(maxsize=256)  # pure; the limb loop asks for the same three words 100 times a second
@@ -123,6 +137,7 @@ class ADS1115:
         self.lean_scans = 0  # lean scans started
         self.lean_checks = 0  # lean reads that were checked (echo + OS)
         self._continuous_fsr_v: float | None = None
+        self._plans: dict[tuple[tuple[int, ...], float, int], _ScanPlan] = {}
 
     # -- public API ------------------------------------------------------------------------------
     def read_volts(self, channel: int, *, fsr_v: float = 4.096, data_rate_sps: int = 128) -> float:
@@ -170,31 +185,49 @@ class ADS1115:
         """
         if verify not in VERIFY_MODES:
             raise ValueError(f"verify must be one of {', '.join(VERIFY_MODES)}, got {verify!r}")
-        chans = list(channels)
-        if len(set(chans)) != len(chans):
-            raise ValueError(f"channels must not repeat, got {chans}")
-        words = {ch: config_word(ch, fsr_v, data_rate_sps) for ch in chans}  # validate before the bus
+        chans = tuple(channels)
+        plan = self._plans.get((chans, fsr_v, data_rate_sps)) or self._plan(chans, fsr_v, data_rate_sps)
         if budget_s is not None and not (budget_s >= 0 and math.isfinite(budget_s)):
             raise ValueError(f"budget_s must be a finite number >= 0, got {budget_s}")
         lean = verify == "lean"
         checked = self._lean_checked_channel(chans) if lean else None
-        result: dict[int, float | None] = {ch: None for ch in chans}
-        start_s = self.clock.monotonic()
+        result: dict[int, float | None] = dict.fromkeys(chans)
+        clock = self.clock
+        start_s = clock.monotonic() if budget_s is not None else 0.0
         guess_s = _first_read_guess_s(data_rate_sps, lean)
         slowest_s = 0.0
-        for ch in chans:
-            t0 = self.clock.monotonic()
-            if budget_s is not None and (t0 - start_s) + (slowest_s or guess_s) > budget_s:
-                break
+        for ch, word, data in plan.reads:
+            if budget_s is not None:
+                t0 = clock.monotonic()
+                if (t0 - start_s) + (slowest_s or guess_s) > budget_s:
+                    break
             if lean:
-                raw = self._convert_lean(words[ch], data_rate_sps, check=ch == checked)
+                raw = self._convert_lean(word, data, plan.lean_wait_s, data_rate_sps, check=ch == checked)
             else:
-                raw = self._convert(words[ch], data_rate_sps)
-            result[ch] = raw_to_volts(self._check_range(raw, fsr_v, ch), fsr_v)
-            slowest_s = max(slowest_s, self.clock.monotonic() - t0)
+                raw = self._convert(word, data_rate_sps)
+            if raw < plan.low_code:
+                self._check_range(raw, fsr_v, ch)  # raises
+            result[ch] = raw * fsr_v / regs.FULL_SCALE_CODE  # raw_to_volts, inline
+            if budget_s is not None:
+                slowest_s = max(slowest_s, clock.monotonic() - t0)
         return result
 
-    def _lean_checked_channel(self, chans: list[int]) -> int | None:
+    def _plan(self, chans: tuple[int, ...], fsr_v: float, data_rate_sps: int) -> _ScanPlan:
+        """Validate a scan's arguments once (before the bus) and keep what every scan of them needs."""
+        if len(set(chans)) != len(chans):
+            raise ValueError(f"channels must not repeat, got {list(chans)}")
+        words = [config_word(ch, fsr_v, data_rate_sps) for ch in chans]  # validates ch, fsr_v, rate
+        plan = _ScanPlan(
+            tuple((ch, w, tuple(regs.CONFIG.to_bytes(w))) for ch, w in zip(chans, words, strict=True)),
+            worst_case_conversion_s(data_rate_sps),
+            min_single_ended_code(fsr_v),
+        )
+        if len(self._plans) >= MAX_SCAN_PLANS:
+            self._plans.clear()
+        self._plans[(chans, fsr_v, data_rate_sps)] = plan
+        return plan
+
+    def _lean_checked_channel(self, chans: tuple[int, ...]) -> int | None:
         """The channel this lean scan checks (None: no check this scan); counts the scan."""
         scan = self.lean_scans
         self.lean_scans += 1
@@ -226,30 +259,62 @@ class ADS1115:
         t_conv_s = regs.conversion_time_s(data_rate_sps)
         t0 = self.clock.monotonic()
         self._write(regs.CONFIG, word)
+        written_s = self.clock.monotonic()  # the conversion starts after the write's last ACK
         self._check_started(self._read(regs.CONFIG), word, t0, data_rate_sps)
-        self.clock.sleep(t0 + t_conv_s - self.clock.monotonic())
+        # One sleep to the nominal end (start-up + 1/DR after the write) finds a chip at its nominal
+        # rate done; counting from before the write, the first poll always found it busy and slept again.
+        self.clock.sleep(written_s + SINGLE_SHOT_STARTUP_S + t_conv_s - self.clock.monotonic())
         self._wait_idle(word, t0, deadline_s=t0 + 1.1 * t_conv_s + POLL_SLACK_S)
         return to_signed(self._read(regs.CONVERSION), 16)
 
-    def _convert_lean(self, word: int, data_rate_sps: int, *, check: bool) -> int:
-        """Write, wait the worst case, read the result; with ``check`` also the echo and the OS bit."""
-        wait_s = worst_case_conversion_s(data_rate_sps)
-        self._write(regs.CONFIG, word)
-        t0 = self.clock.monotonic()  # the write has ended (the start-up counts from its last ACK)
+    def _convert_lean(
+        self, word: int, data: tuple[int, ...], wait_s: float, data_rate_sps: int, *, check: bool
+    ) -> int:
+        """Write, wait the worst case, read the result; with ``check`` also the echo and the OS bit.
+
+        The hot path (60 scans a second): each bus call is tried once inline and handed to the retries
+        only when it failed, the same attempts and errors as ``_write`` / ``_read``."""
+        bus, address, clock = self.bus, self.address, self.clock
+        try:
+            bus.write_i2c_block_data(address, _CONFIG_ADDRESS, data)
+        except DriverError:
+            raise
+        except OSError as exc:
+            self._retry(lambda: bus.write_i2c_block_data(address, _CONFIG_ADDRESS, data), "write CONFIG", exc)
+        t0 = clock.monotonic()  # the write has ended (the start-up counts from its last ACK)
         if check:
             self.lean_checks += 1
             self._check_started(self._read_pointed(regs.CONFIG), word, t0, data_rate_sps)
-        self.clock.sleep(t0 + wait_s - self.clock.monotonic())
+        clock.sleep(t0 + wait_s - clock.monotonic())
         if check:
             status = self._read_pointed(regs.CONFIG)
             self._check_echo(status, word)
             if not status & regs.OS_MASK:
                 raise ChipIOError(
-                    f"ADS1115 at 0x{self.address:02X}: conversion not finished after "
-                    f"{(self.clock.monotonic() - t0) * 1e3:.2f} ms (OS bit still 0); the datasheet's "
+                    f"ADS1115 at 0x{address:02X}: conversion not finished after "
+                    f"{(clock.monotonic() - t0) * 1e3:.2f} ms (OS bit still 0); the datasheet's "
                     f"worst case at {data_rate_sps} SPS is {wait_s * 1e3:.2f} ms"
                 )
-        return to_signed(self._read(regs.CONVERSION), 16)
+        try:
+            got = bus.read_i2c_block_data(address, _CONVERSION_ADDRESS, 2)
+        except DriverError:
+            raise
+        except OSError as exc:
+            got = self._retry(
+                lambda: bus.read_i2c_block_data(address, _CONVERSION_ADDRESS, 2), "read CONVERSION", exc
+            )
+        code = (got[0] << 8) | got[1]
+        return code - 0x10000 if code & 0x8000 else code  # to_signed(code, 16)
+
+    def _retry(self, action: Callable[[], T], what: str, failed: OSError) -> T:
+        """The rest of ``with_retries``'s attempts after a first one made inline failed with ``failed``."""
+        return with_retries(
+            action,
+            what=f"ADS1115 at 0x{self.address:02X}: {what}",
+            clock=self.clock,
+            attempts=self.attempts,
+            failed=failed,
+        )
 
     def _check_started(self, echo: int, word: int, t0: float, data_rate_sps: int) -> None:
         self._check_echo(echo, word)

@@ -14,6 +14,7 @@ iteration".
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -90,15 +91,25 @@ class Scheduler:
         self.tasks.append(task)
         return task
 
-    def restart(self) -> None:
-        """Every task due again from now (at its phase): the time spent starting up is not an overrun."""
-        now = self.clock.monotonic()
-        for t in self.tasks:
-            t.next_due_s = now + self._phase.get(t.name, 0.0)
+    def restart(self, epoch_s: float | None = None) -> None:
+        """Every task due again at ``epoch_s`` (default: now) plus its phase, or at the first of its
+        periods after that which is not in the past: the time spent starting up is not an overrun.
 
-    def run(self, wait: Callable[[float], None]) -> None:
-        """Run until :meth:`stop`; ``wait(timeout_s)`` returns early when there is other work."""
-        self.restart()
+        Two schedulers given the same epoch keep their tasks' phases against each other: the service's
+        control and sensor threads wake at different moments of the period, so that neither wakes
+        while the other holds the interpreter lock (docs/performance.md, "Session 5 changes")."""
+        now = self.clock.monotonic()
+        base = now if epoch_s is None else epoch_s
+        for t in self.tasks:
+            due = base + self._phase.get(t.name, 0.0)
+            if due < now:
+                due += t.period_s * math.ceil((now - due) / t.period_s)
+            t.next_due_s = due
+
+    def run(self, wait: Callable[[float], None], *, epoch_s: float | None = None) -> None:
+        """Run until :meth:`stop`, from :meth:`restart` (``epoch_s``); ``wait(timeout_s)`` sleeps until the
+        next due time."""
+        self.restart(epoch_s)
         while not self.stopped:
             self.run_due()
             if self.stopped:

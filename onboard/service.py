@@ -71,6 +71,7 @@ HOST_HZ = 1.0  # the Pi's health: temperature and load change over seconds
 MAX_EVENT_MESSAGE_CHARS = 400
 MAX_EVENT_NAME_CHARS = 64
 MAX_PAUSE_S = 0.05  # bounds how long stop() can take to be noticed by a scheduler with only slow tasks
+START_LEAD_S = 0.02  # the loops' common start, this long after run() is called: both threads are up by then
 
 
 class Service:
@@ -151,6 +152,7 @@ class Service:
         self._lock = threading.RLock()  # vehicle, pilot, failsafes: control tick vs commands
         self._info_bytes: bytes | None = None
         self.started_s = clock.monotonic()
+        self._epoch_s: float | None = None  # set by run(): the schedulers' common start
         self._add_tasks()
         self.control.on_error = self._task_failed
         self.sensors.on_error = self._task_failed
@@ -181,13 +183,21 @@ class Service:
         self._every_actuators = max(1, int(r.actuator_hz // r.actuators_pub_hz))
         self._every_fin = max(1, int(r.actuator_hz // r.fin_pub_hz))
         c, s = self.control, self.sensors
+        # Both schedulers start from one epoch (run), so these phases hold between the two threads: the
+        # IMU read half a control period after the control tick, power and status between the two, so
+        # that a thread seldom wakes while the other holds the interpreter lock (a GIL wait is one more
+        # wake-up; docs/performance.md, "Session 5 changes").
+        half_s = 0.5 / r.actuator_hz
         c.add("control", r.actuator_hz, self._control_tick)
         c.add("power", r.power_hz, self._power_tick, phase_s=0.006)
-        c.add("status", r.status_hz, self._publish_status, phase_s=0.008)
+        c.add("status", r.status_hz, self._publish_status, phase_s=half_s + 0.004)
         c.add("reprobe_control", 1.0, lambda now: self.hw.reprobe_absent("control"), phase_s=0.5)
-        s.add("imu", r.imu_hz, self._imu_tick)
+        s.add("imu", r.imu_hz, self._imu_tick, phase_s=half_s)
         s.add("water", r.water_hz, self._water_tick, phase_s=0.003)
-        s.add("am2320", 1.0 / (r.am2320_period_s + AM2320_MARGIN_S), self._humidity_tick, phase_s=0.007)
+        # the slow reads (~4 ms each, mostly waits) between two IMU reads, not across one
+        s.add(
+            "am2320", 1.0 / (r.am2320_period_s + AM2320_MARGIN_S), self._humidity_tick, phase_s=half_s + 0.001
+        )
         s.add("reprobe_sensors", 1.0, lambda now: self.hw.reprobe_absent("sensors"), phase_s=0.25)
         if self.host is not None:
             s.add("host", HOST_HZ, self._host_tick, phase_s=0.4)
@@ -595,7 +605,7 @@ class Service:
     def _run_sensors(self) -> None:
         self.hw.start_reading("sensors", self.clock.monotonic())
         try:
-            self.sensors.run(self._pause)
+            self.sensors.run(self._pause, epoch_s=self._epoch_s)
         except Exception:  # noqa: BLE001 - keep the vehicle up; the control thread reports the chips stale
             log.exception("sensor thread failed")
 
@@ -819,11 +829,14 @@ class Service:
                 h.last_ok_s = now
         if self.clock is SYSTEM_CLOCK:  # a virtual clock's test beats the watch itself
             start_watchdog(self.stall_watch, self._stop)
+        # both loops' phases count from here (_add_tasks), a little ahead so that both threads are
+        # running by then and each loop starts with its first task (the first status after a tick)
+        self._epoch_s = self.clock.monotonic() + START_LEAD_S
         self._sensor_thread.start()
         self._command_thread.start()
         self.hw.start_reading("control", self.clock.monotonic())
         try:
-            self.control.run(self._pause)
+            self.control.run(self._pause, epoch_s=self._epoch_s)
         finally:
             self._stop.set()
             self.sensors.stop()

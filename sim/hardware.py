@@ -13,6 +13,7 @@ import functools
 from dataclasses import dataclass, field
 from typing import Any
 
+from drivers.ads1115 import SINGLE_SHOT_STARTUP_S
 from drivers.devices.inventory import DEFAULT_INVENTORY, Inventory
 from sim.chips.ads1115 import FakeADS1115
 from sim.chips.am2320 import FakeAM2320
@@ -118,8 +119,10 @@ def _add_pwm(fake: FakeHardware) -> None:
 
 def _add_adcs(fake: FakeHardware) -> None:
     inv, world, clock = fake.inventory, fake.world, fake.world.clock
-    ads1 = FakeADS1115(clock, inv.ads1115_1_address, vdd_v=inv.pot_supply_v)
-    ads2 = FakeADS1115(clock, inv.ads1115_2_address, vdd_v=inv.pot_supply_v)
+    # with the single-shot start-up the driver waits for (TI's ~110 us, drivers/ads1115.py)
+    startup_s = SINGLE_SHOT_STARTUP_S
+    ads1 = FakeADS1115(clock, inv.ads1115_1_address, vdd_v=inv.pot_supply_v, startup_s=startup_s)
+    ads2 = FakeADS1115(clock, inv.ads1115_2_address, vdd_v=inv.pot_supply_v, startup_s=startup_s)
     for i, ch in enumerate(inv.wiper_channels):
         ads1.set_input_source(ch, functools.partial(world.wiper_volts, i))
     ads1.set_input_source(inv.current_channel, world.current_sense_volts)

@@ -7,6 +7,7 @@ import pytest
 from drivers import ads1115_registers as regs
 from drivers.ads1115 import ADS1115, config_word, min_single_ended_code, raw_to_volts, worst_case_conversion_s
 from drivers.errors import ChipIOError, CorruptReading, DriverError, NotReady
+from drivers.retry import with_retries
 from sim.chips.ads1115 import FakeADS1115, volts_to_code
 from sim.clock import VirtualClock
 from sim.fakebus import FakeBus
@@ -225,6 +226,34 @@ def test_one_read_uses_five_transaction_groups(rig):
     adc.read_volts(0)
     # config write, echo (pointer + read), idle poll (pointer + read), result (pointer + read)
     assert bus.stats.transactions == 7
+
+
+class CountingClock(VirtualClock):
+    """A virtual clock that counts the sleeps (each one a wake-up of the calling thread)."""
+
+    sleeps = 0
+
+    def sleep(self, seconds: float) -> None:
+        self.sleeps += 1
+        super().sleep(seconds)
+
+
+@pytest.mark.parametrize("data_rate_sps", [128, 860])
+def test_careful_read_sleeps_once_for_a_chip_at_its_nominal_rate(data_rate_sps):
+    """A chip with the 110 us single-shot start-up (TI) and its nominal 1/DR is done when the one sleep
+    ends: no second poll, 7 segments; one 10 % slow (the datasheet's end) needs more polls, still right.
+    On the 400 kHz bus of docs/performance.md's plan (a slower bus's own time would hide the start-up)."""
+    for error, sleeps, segments in ((0.0, 1, 7), (-0.10, None, None)):
+        clock = CountingClock()
+        bus = FakeBus(clock, speed_hz=400_000.0)
+        chip = bus.attach(FakeADS1115(clock, data_rate_error=error, startup_s=110e-6))
+        chip.set_input_volts(1, 0.73)
+        adc = ADS1115(bus, clock=clock)
+        assert adc.read_volts(1, data_rate_sps=data_rate_sps) == pytest.approx(0.73, abs=125e-6)
+        if sleeps is not None:
+            assert (clock.sleeps, bus.stats.transactions) == (sleeps, segments)
+        else:
+            assert clock.sleeps > 1
 
 
 def test_read_channels_without_and_with_a_budget(rig):
@@ -473,6 +502,45 @@ def test_lean_no_answer_is_a_chip_io_error_on_any_scan(kind):
         lean_scan(adc)  # an unchecked scan
     bus.clear_faults()
     assert lean_scan(adc) == pytest.approx(INPUTS_V, abs=1e-4)
+
+
+def test_lean_scan_retries_each_bus_call_as_often_as_the_careful_path():
+    """The lean path tries each bus call once inline and hands a failure to with_retries: still
+    ``attempts`` tries in all (3 by default), the last error named; occasional NACKs are ridden out."""
+    _, bus, _, adc = lean_rig(check_every=1000)
+    lean_scan(adc)  # the checked scan
+    bus.inject_fault(ADDR, "nack", rate=1.0)
+    errors0 = bus.stats.errors
+    with pytest.raises(ChipIOError, match=r"0x48: write CONFIG: failed 3 times"):
+        lean_scan(adc)
+    assert bus.stats.errors - errors0 == 3
+    bus.clear_faults()
+    bus.inject_fault(ADDR, "nack", rate=0.2)
+    ok = 0
+    for _ in range(40):
+        try:
+            assert lean_scan(adc) == pytest.approx(INPUTS_V, abs=1e-4)
+            ok += 1
+        except ChipIOError:
+            pass
+    assert bus.stats.errors - errors0 > 3 + 20 and ok >= 30  # faults fired, nearly every scan survived
+
+
+def test_with_retries_after_a_failed_inline_attempt():
+    clock = CountingClock()
+    calls: list[int] = []
+
+    def nack() -> int:
+        calls.append(1)
+        raise OSError(121, "Remote I/O error")
+
+    with pytest.raises(ChipIOError, match=r"x: failed 3 times, last error: \[Errno 121\]"):
+        with_retries(nack, what="x", clock=clock, attempts=3, failed=OSError(5, "first"))
+    assert len(calls) == 2 and clock.sleeps == 2  # the inline attempt was the first of three
+    with pytest.raises(ChipIOError, match=r"failed 1 times, last error: \[Errno 5\] first"):
+        with_retries(nack, what="x", clock=clock, attempts=1, failed=OSError(5, "first"))
+    assert len(calls) == 2
+    assert with_retries(lambda: 7, what="x", clock=clock, failed=OSError(5, "first")) == 7
 
 
 def test_lean_stuck_bus_is_caught_by_the_next_checked_scan():

@@ -215,6 +215,34 @@ def test_scheduler_runs_each_task_at_its_rate_and_measures_it() -> None:
     assert percentile([1.0, 2.0, 3.0, 4.0], 50) in (2.0, 3.0)
 
 
+def test_schedulers_started_from_one_epoch_keep_their_phases_against_each_other() -> None:
+    """The service's two threads start their loops at different moments; from one epoch their tasks
+    keep the phases set (the IMU half a control period after the control tick, docs/performance.md).
+    A loop that starts after its first due time joins the grid at its next slot: no burst, no overrun."""
+    clock = VirtualClock(100.0)
+    epoch = clock.monotonic() + 0.02
+    control, sensors = Scheduler(clock), Scheduler(clock)
+    starts: dict[str, list[float]] = {"control": [], "imu": []}
+    control.add("control", 60.0, starts["control"].append)
+    sensors.add("imu", 60.0, starts["imu"].append, phase_s=0.5 / 60.0)
+    control.restart(epoch)
+    clock.advance(0.035)  # the sensor thread came up late: 15 ms after the epoch, past the IMU's first slot
+    sensors.restart(epoch)
+    assert sensors.tasks[0].next_due_s == pytest.approx(epoch + 1.5 / 60.0)
+    while clock.monotonic() < 101.0:
+        control.run_due()
+        sensors.run_due()
+        due = min(t.next_due_s for t in control.tasks + sensors.tasks)
+        clock.advance(max(due - clock.monotonic(), 0.0) + 0.0001)
+    assert len(starts["control"]) >= 57 and len(starts["imu"]) >= 56
+    for t in starts["imu"]:
+        gap = (t - epoch) % (1.0 / 60.0)  # from the last control tick's slot
+        assert gap == pytest.approx(0.5 / 60.0 + 0.0001, abs=1e-6)
+    assert sensors.tasks[0].overruns == 0 and control.tasks[0].overruns == 0
+    control.restart()  # no epoch: from now, as before
+    assert control.tasks[0].next_due_s == clock.monotonic()
+
+
 # -- vehicle ---------------------------------------------------------------------------------------
 
 
