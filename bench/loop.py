@@ -19,7 +19,8 @@ Runs the real service (simulated bus and world, Zenoh on a loopback port, nobody
 - per task: target and achieved rate, start lateness (jitter) p50/p99/max and run time p50/p99;
   the service's own CPU per task (thread CPU around each run, less the simulated bus inside it) and
   outside the tasks; with ``--breakdown``, the parts of the ticks (wiper scan, FK, each message...).
-- garbage collections during the run, and the load average (other work on the machine).
+- garbage collections during the run, and the load average (other work on the machine);
+- which of the project's modules run compiled (the optional mypyc build, docs/performance.md), if any.
 
 ``--load N`` runs N busy processes beside the service (a loaded machine); ``--nice`` / ``--fifo`` run
 the loop threads at a higher priority, as a systemd unit's ``Nice=`` / ``CPUSchedulingPolicy=fifo``
@@ -57,6 +58,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench._util import free_port  # noqa: E402
 from bench.pi import Calibration, calibrate, describe  # noqa: E402
+from onboard.compiled import compiled_modules  # noqa: E402
+from onboard.compiled import describe as describe_compiled  # noqa: E402
 from onboard.fake_wiring import FakeWiring  # noqa: E402
 from onboard.scheduler import percentile  # noqa: E402
 from onboard.service import Service  # noqa: E402
@@ -459,6 +462,7 @@ def main() -> None:
         + (f"; control thread alone on CPU {args.pin_control}" if args.pin_control is not None else "")
         + (f"; recording to {args.record}" if args.record is not None else "")
     )
+    print(f"modules: {describe_compiled(compiled_modules())}")  # the optional compiled build, or not
     service_s = w1["cpu"] - w0["cpu"] - (w1["sim"] - w0["sim"]) - (w1["overhead"] - w0["overhead"])
     base = baseline.result()
     report_cpu(w1["cpu"] - w0["cpu"], wall, w1["sim"] - w0["sim"], w1["overhead"] - w0["overhead"], base)

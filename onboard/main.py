@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 
 from drivers.clock import SYSTEM_CLOCK
+from onboard import compiled
 from onboard.config import load
 from onboard.hardware import Hardware, open_real
 from onboard.host import LinuxHost, default_disk_path
@@ -206,7 +207,8 @@ def _run(args: argparse.Namespace, cfg: Config, vehicle: str, zconf: zenoh.Confi
         else:
             where = "listening on " + (", ".join(listen_endpoints(zconf)) or "no endpoint")
         print(
-            f"{PROG}: vehicle {vehicle} up{' (fake)' if args.fake else ''}, {where}",
+            f"{PROG}: vehicle {vehicle} up{' (fake)' if args.fake else ''}, {where}; "
+            + compiled.describe(compiled.compiled_modules()),
             file=sys.stderr,
             flush=True,
         )

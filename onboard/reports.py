@@ -188,6 +188,7 @@ def info(
     security: Mapping[str, Any] | None = None,
     camera: CameraConfig | None = None,
     recordings: RecordingLimits | None = None,
+    compiled: list[str] | None = None,
 ) -> Info:
     lim = cfg.limits
     return Info(
@@ -219,4 +220,5 @@ def info(
         security=None if security is None else msgspec.convert(security, Security),
         camera=camera,
         recordings=recordings,
+        compiled=compiled,
     )

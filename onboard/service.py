@@ -39,6 +39,7 @@ from onboard.calibration import SENSOR_HZ as CALIBRATION_HZ
 from onboard.calibration import Calibrations, Hooks, options_of
 from onboard.checklist import Checklist, Snapshot, Step
 from onboard.commands import Commands, Context, Deferred
+from onboard.compiled import compiled_modules
 from onboard.failsafes import Actions, Failsafes, Inputs
 from onboard.hardware import Hardware
 from onboard.host import HostSample, HostSource, decode_throttled
@@ -814,6 +815,7 @@ class Service:
             security={"identity": "login" if self.io.logins else "payload", "session": self.io.zid},
             camera=self.cfg.camera,
             recordings=None if self.recordings is None else self.recordings.limits,
+            compiled=compiled_modules(),
         )
 
     def stream_rates_hz(self) -> dict[str, float | None]:

@@ -190,6 +190,16 @@ class Info(Struct, frozen=True, kw_only=True):
     security: Security | None = None
     camera: CameraConfig | None = None  # the nose camera's source, size and rates (docs/camera.md)
     recordings: RecordingLimits | None = None  # None: not recording (no --record), or an older vehicle
+    compiled: (
+        Annotated[
+            list[str],
+            Meta(
+                description="the vehicle's modules running as C extensions (the optional compiled build, "
+                "docs/architecture.md); empty: all run as Python"
+            ),
+        ]
+        | None
+    ) = None  # None: an older vehicle, or a replay of one
 
 
 class ReplayedInfo(Info, frozen=True, kw_only=True):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from importlib.machinery import EXTENSION_SUFFIXES
 from typing import Any
 
 import pytest
@@ -153,6 +154,11 @@ def test_info_describes_the_vehicle(client: Client) -> None:
         gait["frequency_hz"]
     )
     assert lim.bias_rad == tuple(gait["bias_rad"]) and lim.plane_rad == tuple(gait["plane_rad"])
+    # the modules it runs compiled, as loaded (the same install as this process's: CI's is pure Python)
+    import mechanism.estimator
+
+    compiled = str(mechanism.estimator.__file__).endswith(tuple(EXTENSION_SUFFIXES))
+    assert isinstance(info["compiled"], list) and ("mechanism.estimator" in info["compiled"]) == compiled
 
 
 def test_the_gait_limits_in_info_are_the_ones_cmd_gait_applies(client: Client, pilot: Heartbeats) -> None:
