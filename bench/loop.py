@@ -632,9 +632,9 @@ def _pin_when_started(service: Service, cpu: int) -> None:
     service's own threads have started by then and keep the other CPUs."""
     run = service.control.run
 
-    def pinned(wait: Callable[[float], None]) -> None:
+    def pinned(wait: Callable[[float], None], *, epoch_s: float | None = None) -> None:
         os.sched_setaffinity(0, {cpu})  # pid 0 = the calling thread on Linux
-        run(wait)
+        run(wait, epoch_s=epoch_s)
 
     service.control.run = pinned  # type: ignore[method-assign]  # a bench hook around the loop
 
