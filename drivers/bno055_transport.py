@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import os
 import select
+import time
 from collections.abc import Callable
 from typing import Protocol, TypeVar
 
@@ -121,6 +122,7 @@ RETRYABLE_STATUS = frozenset(
     }
 )
 MAX_GARBAGE_BYTES = 2 * UART_MAX_LENGTH  # bytes skipped while looking for a reply header
+WIRE_WAIT_MIN_BYTES = 8  # a reply's rest worth sleeping through (0.7 ms at 115200) rather than selecting
 
 
 def _header_at(buf: bytes | bytearray) -> int:
@@ -148,8 +150,10 @@ class BNO055UART:
     this request can get (``BB len data``: a status reply ``EE s`` is shorter and arrives whole, and
     nothing else comes before the next request). A reply that is there in full costs one ``select``
     and one ``read``; pyserial's ``read(n)`` loops both in Python and is called twice per reply. The
-    request goes out with one ``write`` (pyserial's adds a ``select`` for writability). A port of
-    another kind, or a subclass that replaces ``read`` or ``write``, is used through those methods.
+    request goes out with one ``write`` (pyserial's adds a ``select`` for writability). When the
+    header has come and a good part of the data has not, the transport sleeps through the rest's wire
+    time instead of waking for each piece the UART delivers (:meth:`_await_wire`). A port of another
+    kind, or a subclass that replaces ``read`` or ``write``, is used through those methods.
     ``timeout_s`` bounds each wait for more bytes of a reply.
     """
 
@@ -177,6 +181,7 @@ class BNO055UART:
         posix = serial.Serial.__module__ == "serial.serialposix"
         self._direct_read = posix and getattr(kind, "read", None) is serial.Serial.read
         self._direct_write = posix and getattr(kind, "write", None) is serial.Serial.write
+        self._baudrate = float(getattr(self.serial, "baudrate", None) or baudrate)
         self.retries = 0  # exchanges repeated because of overruns, timeouts or garbage
 
     def read(self, register: int, length: int, *, attempts: int | None = None) -> bytes:
@@ -294,8 +299,19 @@ class BNO055UART:
         if header != UART_READ_OK or second != length or not length:
             return header, second, b""
         while len(buf) < size:
-            buf += self._take(size - len(buf), size - len(buf), "the data")
+            missing = size - len(buf)
+            self._await_wire(missing)
+            buf += self._take(missing, missing, "the data")
         return header, second, bytes(buf[2:size])
+
+    def _await_wire(self, missing: int) -> None:
+        """Sleep through the wire time of the reply's ``missing`` bytes (10 bit periods each, 8N1) and
+        the receiver's idle timeout after them (32 bit periods on the Pi's PL011; docs/hardware.md §3):
+        they cannot arrive sooner, and a UART hands them over a FIFO's worth at a time, so waiting on
+        the descriptor instead wakes the thread once per piece. Only for direct reads of at least
+        ``WIRE_WAIT_MIN_BYTES`` (a reply that arrives whole, as from the emulator's pty, never waits)."""
+        if self._direct_read and missing >= WIRE_WAIT_MIN_BYTES:
+            time.sleep((10 * missing + 32) / self._baudrate)
 
     @staticmethod
     def _check_status(code: int) -> int:

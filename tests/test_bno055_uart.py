@@ -7,9 +7,12 @@ reset is stamped before the driver's virtual 650 ms wait starts, and begin() cos
 
 from __future__ import annotations
 
+import fcntl
 import math
 import os
 import select
+import struct
+import termios
 import threading
 import time
 import tty
@@ -298,9 +301,12 @@ class _ScriptedPty:
 
     BYTE_S = 10 / 115200
 
-    def __init__(self, replies: list[bytes], piece: int) -> None:
+    def __init__(self, replies: list[bytes], piece: int, *, handover_at: int | None = None) -> None:
         self.replies = list(replies)
         self.piece = piece
+        self.handover_at = (
+            handover_at  # write this many bytes, wait until the port has taken them, then the rest
+        )
         self.frames: list[bytes] = []
         self._master, self._slave = os.openpty()
         tty.setraw(self._master)
@@ -321,9 +327,22 @@ class _ScriptedPty:
                 self.frames.append(rx[:4])
                 rx = rx[4:]
                 reply = self.replies.pop(0) if self.replies else b""
+                if self.handover_at is not None:
+                    self._hand_over(reply)
+                    continue
                 for i in range(0, len(reply), self.piece):
                     time.sleep(self.piece * self.BYTE_S)  # the piece's wire time, not a synchronisation
                     os.write(self._master, reply[i : i + self.piece])
+
+    def _hand_over(self, reply: bytes) -> None:
+        """The first ``handover_at`` bytes, then (once the reader has taken them: the slave's input queue
+        is empty) the rest in one write: the reader's first read gets exactly the first part."""
+        assert self.handover_at is not None
+        os.write(self._master, reply[: self.handover_at])
+        deadline = time.monotonic() + 2.0
+        while _queued(self._slave) and time.monotonic() < deadline:
+            time.sleep(0.0005)
+        os.write(self._master, reply[self.handover_at :])
 
     def __enter__(self) -> _ScriptedPty:
         return self
@@ -336,6 +355,11 @@ class _ScriptedPty:
 
 
 BURST_REPLY = bytes([0xBB, 47]) + bytes(range(47))
+
+
+def _queued(fd: int) -> int:
+    """Bytes waiting in a terminal's input queue (FIONREAD)."""
+    return int(struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0])
 
 
 @pytest.mark.parametrize("piece", [1, 5, 64])
@@ -416,3 +440,34 @@ def test_a_whole_reply_costs_one_wait_and_one_read(
     monkeypatch.undo()
     assert len(data) == 47 and data[0] == 0  # PAGE_ID 0 first
     assert calls == [("select", 0), ("read", 49)]
+
+
+def test_the_rest_of_a_reply_in_pieces_is_slept_through_not_polled(monkeypatch: pytest.MonkeyPatch) -> None:
+    """When the header has come and 8 or more data bytes have not, the reader sleeps their wire time at
+    115200 8N1 plus the UART's 32-bit idle timeout (once), instead of waking for each piece; a reply that
+    arrives whole (the emulator's pty) is never slept on."""
+    reader = threading.get_ident()
+    slept: list[float] = []
+    real_sleep = time.sleep
+
+    def recorded(s: float) -> None:
+        if threading.get_ident() == reader:  # the pty's pacing thread sleeps too
+            slept.append(s)
+        real_sleep(s)
+
+    monkeypatch.setattr(time, "sleep", recorded)
+    with _ScriptedPty([BURST_REPLY], 0, handover_at=4) as pty:  # the header and 2 bytes, then 45
+        transport = BNO055UART(pty.port_name, timeout_s=0.05)
+        try:
+            assert transport.read(0x07, 47) == BURST_REPLY[2:]
+        finally:
+            transport.close()
+    assert slept == [pytest.approx((10 * 45 + 32) / 115200)]  # 4.18 ms, once
+    slept.clear()
+    with _ScriptedPty([BURST_REPLY], 64) as pty:  # whole
+        transport = BNO055UART(pty.port_name, timeout_s=0.05)
+        try:
+            assert transport.read(0x07, 47) == BURST_REPLY[2:]
+        finally:
+            transport.close()
+    assert slept == []
