@@ -194,11 +194,11 @@ class Service:
         c.add("status", r.status_hz, self._publish_status, phase_s=half_s + 0.004)
         c.add("reprobe_control", 1.0, lambda now: self.hw.reprobe_absent("control"), phase_s=0.5)
         s.add("imu", r.imu_hz, self._imu_tick, phase_s=half_s)
-        s.add("water", r.water_hz, self._water_tick, phase_s=0.003)
-        # the slow reads (~4 ms each, mostly waits) between two IMU reads, not across one
-        s.add(
-            "am2320", 1.0 / (r.am2320_period_s + AM2320_MARGIN_S), self._humidity_tick, phase_s=half_s + 0.001
-        )
+        # the slow reads (~4 ms each, mostly waits) right after an IMU read, not across the next one, nor
+        # (ADS1115 #2 shares the main bus) across the control tick's wiper scan
+        slow_s = half_s + 0.001
+        s.add("water", r.water_hz, self._water_tick, phase_s=slow_s)
+        s.add("am2320", 1.0 / (r.am2320_period_s + AM2320_MARGIN_S), self._humidity_tick, phase_s=slow_s)
         s.add("reprobe_sensors", 1.0, lambda now: self.hw.reprobe_absent("sensors"), phase_s=0.25)
         if self.host is not None:
             s.add("host", HOST_HZ, self._host_tick, phase_s=0.4)
