@@ -12,7 +12,9 @@ from __future__ import annotations
 import functools
 from collections import deque
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+
+from msgspec import Struct
 
 from onboard.host import UNDER_VOLTAGE, HostSample
 from protocol.config import FailsafeConfig
@@ -34,8 +36,9 @@ class Alarm:
     active: bool = True  # the cause is present now
 
 
-@dataclass(frozen=True)
-class Actions:
+# Actions and Inputs are built every control tick: frozen msgspec Structs, untracked by the garbage
+# collector, cost a twentieth of a frozen dataclass to construct (0.2 against 5 us here).
+class Actions(Struct, frozen=True, gc=False):
     neutral: bool = False  # fin and pectorals to neutral, motion commands refused
     disarm: bool = False  # disarm (after parking at neutral)
     disarm_now: bool = False  # disarm at once (link lost beyond the disarm timeout)
@@ -46,8 +49,7 @@ class Actions:
 NO_ACTIONS = Actions()  # what every tick without a latched alarm returns: built once
 
 
-@dataclass(frozen=True)
-class Inputs:
+class Inputs(Struct, frozen=True, gc=False):
     """What the monitor looks at each tick (None = not known)."""
 
     now_s: float
@@ -58,7 +60,7 @@ class Inputs:
     battery_pct: float | None = None
     battery_v: float | None = None
     battery_cells: int = 3
-    sensors: dict[str, str] = field(default_factory=dict)  # name -> ok/stale/fault/absent
+    sensors: dict[str, str] = {}  # name -> ok/stale/fault/absent (msgspec copies an empty default)
     stalled: tuple[bool, ...] = ()
     duty_limited: tuple[bool, ...] = ()
     overrun_fraction: float = 0.0
@@ -73,6 +75,8 @@ class Failsafes:
         self._humidity: deque[tuple[float, float]] = deque()  # (t_s, pct), last 60 s
         self._link_disarmed = False
         self._host_seen: HostSample | None = None  # the last sample judged
+        self._leak_seen: tuple[float, float] | None = None  # the last reading judged, and its limits
+        self._leak_cfg: FailsafeConfig | None = None
 
     # -- raising and clearing ----------------------------------------------------------------
     def _cause(
@@ -151,6 +155,13 @@ class Failsafes:
     def _leak(self, x: Inputs) -> None:
         if x.humidity_pct is None or x.humidity_t_s is None:
             return
+        # The cause is a function of the reading (its value, its time) and the limits alone: judged once
+        # per reading (every 2 s), not every tick. A latched alarm keeps its state and text meanwhile,
+        # and a clear in between is refused while the cause is present, so nothing else can change.
+        seen = (x.humidity_t_s, x.humidity_pct)
+        if seen == self._leak_seen and self.cfg is self._leak_cfg:
+            return
+        self._leak_seen, self._leak_cfg = seen, self.cfg
         if not self._humidity or x.humidity_t_s > self._humidity[-1][0]:
             self._humidity.append((x.humidity_t_s, x.humidity_pct))
         while self._humidity and self._humidity[0][0] < x.humidity_t_s - 60.0:
@@ -193,6 +204,8 @@ class Failsafes:
         volts_limit = cell_v * x.battery_cells
         low_pct = x.battery_pct is not None and x.battery_pct < pct_limit
         low_v = x.battery_v is not None and x.battery_v < volts_limit
+        if not (low_pct or low_v) and name not in self.alarms:
+            return  # the usual tick: nothing to raise or update
 
         def msg() -> str:
             reasons = []
@@ -205,11 +218,14 @@ class Failsafes:
         self._cause(name, low_pct or low_v, x.now_s, level, action, msg)
 
     def _sensors(self, x: Inputs) -> None:
+        alarms = self.alarms
         for name, state in x.sensors.items():
             bad = state == "stale" or state == "fault"
-            alarm = _SENSOR_ALARMS.get(name) or _sensor_alarm(name)
-            if not bad and alarm not in self.alarms:
+            if not bad and not alarms:
                 continue  # the usual tick: nothing to raise or update
+            alarm = _SENSOR_ALARMS.get(name) or _sensor_alarm(name)
+            if not bad and alarm not in alarms:
+                continue
             # Without limb positions (ADS1115 #1) or H-bridges the position loop cannot run: drives cut.
             action = CUT if name in DRIVE_CHIPS else NONE
             level = "critical" if name in DRIVE_CHIPS else "warning"
@@ -220,6 +236,8 @@ class Failsafes:
             self._cause(alarm, bad, x.now_s, level, action, message)
 
     def _stalls(self, x: Inputs) -> None:
+        if not self.alarms and True not in x.stalled:
+            return  # the usual tick: nothing to raise or update
         for i, stalled in enumerate(x.stalled):
             name = _STALL[i] if i < len(_STALL) else f"stall_{i + 1}"
             if stalled or name in self.alarms:
@@ -231,6 +249,8 @@ class Failsafes:
 
     def _duty(self, x: Inputs) -> None:
         """The L16's own 20 % duty-cycle guard has cut a drive (it resumes by itself at 15 %)."""
+        if not self.alarms and True not in x.duty_limited:
+            return  # the usual tick: nothing to raise or update
         for i, limited in enumerate(x.duty_limited):
             name = _DUTY[i] if i < len(_DUTY) else f"duty_{i + 1}"
             if limited or name in self.alarms:
@@ -242,9 +262,12 @@ class Failsafes:
 
     def _overrun(self, x: Inputs) -> None:
         frac = self.cfg.overrun_fraction
+        over = x.overrun_fraction > frac
+        if not over and "loop_overrun" not in self.alarms:
+            return  # the usual tick: nothing to raise or update
         self._cause(
             "loop_overrun",
-            x.overrun_fraction > frac,
+            over,
             x.now_s,
             "warning",
             NONE,

@@ -15,6 +15,7 @@ import msgspec
 from mechanism.geometry import Geometry
 from onboard.failsafes import Alarm
 from onboard.scheduler import TaskStats
+from onboard.telemetry import rounded
 from protocol import keys
 from protocol.config import CameraConfig, Config, Rates
 from protocol.info import (
@@ -69,13 +70,13 @@ def loop_stats(stats: Iterable[TaskStats]) -> dict[str, LoopStats]:
     """Per scheduled task, the re-probes left out (they run once a second and say nothing of the loop)."""
     return {
         st.name: LoopStats(
-            target_hz=round(st.target_hz, 3),
-            achieved_hz=round(st.achieved_hz, 2),
-            jitter_p50_ms=round(st.jitter_p50_ms, 3),
-            jitter_p99_ms=round(st.jitter_p99_ms, 3),
-            duration_p99_ms=round(st.duration_p99_ms, 3),
-            overruns=st.overruns,
-            errors=st.errors,
+            rounded(st.target_hz, 3),
+            rounded(st.achieved_hz, 2),
+            rounded(st.jitter_p50_ms, 3),
+            rounded(st.jitter_p99_ms, 3),
+            rounded(st.duration_p99_ms, 3),
+            st.overruns,
+            st.errors,
         )
         for st in stats
         if not st.name.startswith("reprobe")

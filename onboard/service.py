@@ -23,7 +23,6 @@ import queue
 import sys
 import threading
 import time
-from collections.abc import Sequence
 from typing import Any, cast
 
 import msgspec
@@ -438,28 +437,32 @@ class Service:
         return battery.remaining_pct if battery is not None and self.hw.current_a is not None else None
 
     def _failsafe_inputs(self, now: float) -> Inputs:
-        r = self.hw.readings
-        battery_pct = self._battery_pct()
-        states = [s for s in self.hw.last_states if s is not None]
-        stalled = tuple(bool(s.stalled) for s in states)
-        duty = tuple(bool(s.duty_limited) for s in states)
+        hw = self.hw
+        r = hw.readings
+        stalled: list[bool] = []
+        duty: list[bool] = []
+        for s in hw.last_states:  # one pass (IdleState or ActuatorState; None: never driven)
+            if s is not None:
+                stalled.append(bool(s.stalled))
+                duty.append(bool(s.duty_limited))
         overrun = max(self.control.overrun_fraction(), self.sensors.overrun_fraction())
         silence = self.pilot.silence_s(now)
+        stalled_s = self.stall_watch.stalled_s
         if silence is not None and silence >= self.cfg.failsafe.link_neutral_s:
             # heartbeats sent during a host stall wait in Zenoh: that time is not the pilot's silence
-            silence -= self.stall_watch.stalled_s(now - silence, now)
+            silence -= stalled_s(now - silence, now)
         return Inputs(
             now_s=now,
             armed=self.vehicle.armed,
             link_silence_s=silence,
             humidity_pct=r.humidity_pct,
             humidity_t_s=r.humidity_t_s,
-            battery_pct=battery_pct,
+            battery_pct=self._battery_pct(),
             battery_v=r.battery_v,
             battery_cells=self.cfg.inventory.battery_cells,
-            sensors=self.hw.sensor_states(now, self.stall_watch.stalled_s),
-            stalled=stalled,
-            duty_limited=duty,
+            sensors=hw.sensor_states(now, stalled_s),
+            stalled=tuple(stalled),
+            duty_limited=tuple(duty),
             overrun_fraction=overrun,
             host=self._host_sample,
         )
@@ -506,18 +509,15 @@ class Service:
         self.io.publish(keys.POWER_KEY, body)
 
     def _publish_actuators(self, now: float) -> None:
-        states = self.hw.last_states
-        setpoints: Sequence[float | None] = self.target.setpoint_m or [None, None, None]
-        body = tm.actuators(
+        target, hw = self.target, self.hw
+        body = tm.actuators_of_states(
             now,
             self.seq.next("actuators"),
             self.positions_m,
-            setpoints,
-            [None if s is None else s.drive for s in states],
-            self.hw.pectoral_angles(),
-            target_m=self.target.target_m or [None, None, None],
-            stalled=[bool(s is not None and s.stalled) for s in states],
-            duty_fraction=[None if s is None else s.duty_fraction for s in states],
+            target.setpoint_m or tm.NO_VECTOR,
+            hw.last_states,
+            hw.pectoral_angles(),
+            target.target_m or tm.NO_VECTOR,
         )
         self.io.publish(keys.ACTUATORS_KEY, body)
 

@@ -15,6 +15,7 @@ from typing import Any
 from protocol.payloads import Actuators, Environment, Event, Fin, Imu, ImuCalibration, Level, Power
 
 NO_CALIBRATION = ImuCalibration(sys=None, gyro=None, accel=None, mag=None)
+NO_VECTOR: tuple[None, None, None] = (None, None, None)  # a vector not known (disarmed: no set points)
 
 
 class Sequencer:
@@ -31,23 +32,59 @@ class Sequencer:
         return seq
 
 
+_SCALE = tuple(10.0**n for n in range(10))  # exact in binary (10**n < 2**53)
+
+
+def rounded(x: float, ndigits: int) -> float:
+    """``round(x, ndigits)`` exactly (the same double, the sign of a zero included; an int stays an
+    int) at a third of its cost: ``round`` with digits converts to a decimal string and back (about
+    0.5 us here), and about 2500 values a second go through it. With ``y = x * 10**n`` below 1e13 its
+    rounding error is below 0.002, so when ``y`` is more than 0.01 from a tie the nearest integer ``r``
+    of ``y`` is that of the exact ``x * 10**n``; ``r / 10**n`` (both exact doubles) is then the double
+    nearest the decimal ``round`` would produce, which is what ``round`` returns. Other values (2 %,
+    the large ones, infinities and NaN) take ``round`` itself."""
+    if type(x) is not float:
+        return round(x, ndigits)
+    scale = _SCALE[ndigits]
+    y = x * scale
+    if -1e13 < y < 1e13:
+        r = round(y)  # an int, ties to even
+        d = y - r
+        if -0.49 < d < 0.49:
+            return r / scale if r else x * 0.0  # x * 0.0: round's zero keeps x's sign
+    return round(x, ndigits)
+
+
 def stamp(t_s: float) -> float:
-    return round(t_s, 6)
+    return rounded(t_s, 6)
 
 
 def num(x: float | None, ndigits: int = 6) -> float | None:
-    # Hot path (about 3000 calls/s): one float(), no helper calls. x - x is 0.0 only when x is finite.
+    """``x`` rounded, or None if it is None or not finite (x - x is 0.0 only when x is finite). Hot path
+    (about 2500 calls/s): the rounding of :func:`rounded` written out, no helper calls."""
     if x is None:
         return None
     x = float(x)
-    return round(x, ndigits) if x - x == 0.0 else None
+    if x - x != 0.0:
+        return None
+    scale = _SCALE[ndigits]
+    y = x * scale
+    if -1e13 < y < 1e13:
+        r = round(y)
+        d = y - r
+        if -0.49 < d < 0.49:
+            return r / scale if r else x * 0.0
+    return round(x, ndigits)
 
 
 def vec(values: Sequence[float | None] | None, n: int, ndigits: int = 6) -> list[float | None]:
     """A fixed-length list; a missing vector is n nulls so the shape never changes."""
     if values is None or len(values) != n:
         return [None] * n
-    return [None if v is None or (f := float(v)) - f != 0.0 else round(f, ndigits) for v in values]
+    if n == 3:  # most vectors: no list comprehension to set up
+        a, b, c = values
+        return [num(a, ndigits), num(b, ndigits), num(c, ndigits)]
+    return [num(v, ndigits) for v in values]
 
 
 def imu(t_s: float, seq: int, sample: Any | None) -> Imu:
@@ -92,6 +129,45 @@ def actuators(
         vec(target_m, 3),
         [bool(s) for s in stalled],
         vec(duty_fraction, 3, 4),
+    )
+
+
+def actuators_of_states(
+    t_s: float,
+    seq: int,
+    position_m: Sequence[float | None],
+    setpoint_m: Sequence[float | None],
+    states: Sequence[Any | None],
+    pectoral_rad: Sequence[float | None],
+    target_m: Sequence[float | None],
+) -> Actuators:
+    """:func:`actuators` from each limb's last loop state (``drive``, ``stalled``, ``duty_fraction``;
+    None: never driven), read in one pass: the control loop's every tick."""
+    drive: list[float | None] = []
+    stalled: list[bool] = []
+    duty: list[float | None] = []
+    for s in states:
+        if s is None:
+            drive.append(None)
+            stalled.append(False)
+            duty.append(None)
+        else:
+            drive.append(num(s.drive, 4))
+            stalled.append(bool(s.stalled))
+            duty.append(num(s.duty_fraction, 4))
+    if len(states) != 3:  # not a vector of three: nulls, so the shape never changes
+        drive = [None, None, None]
+        duty = [None, None, None]
+    return Actuators(
+        stamp(t_s),
+        seq,
+        vec(position_m, 3),
+        vec(setpoint_m, 3),
+        drive,
+        vec(pectoral_rad, 2),
+        vec(target_m, 3),
+        stalled,
+        duty,
     )
 
 

@@ -118,7 +118,7 @@ class ZenohIO:
         self._stations: set[str] = set()
         self._untracked_stations = 0
         self._on_publish = on_publish
-        self._lock = threading.Lock()  # publishers are used from the control and sensor threads
+        self._camera_lock = threading.Lock()  # the camera publisher is declared on first use
         self.logins = zconfig.logins_required(conf)  # identity from the key's login, not the payload
         tune(conf)
         self._stack = contextlib.ExitStack()
@@ -169,7 +169,8 @@ class ZenohIO:
             self._queryable(keys.command(v, name), "cmd", name)
         self._queryable(keys.info(v), "info", "info")
         enter(s.declare_queryable(keys.station_commands(v), self._on_station_command))
-        self._source_info = {k: zenoh.SourceInfo(p.id, 0) for k, p in self.publishers.items()}
+        # Per stream, built once: the publisher's bound put and its SourceInfo (publish looks up one entry)
+        self._puts = {k: (p.put, zenoh.SourceInfo(p.id, 0)) for k, p in self.publishers.items()}
         enter(s.liveliness().declare_token(keys.alive(v)))
         self.zid = str(s.zid())
         enter(s.liveliness().declare_token(keys.session_token(v, self.zid)))
@@ -286,19 +287,21 @@ class ZenohIO:
         gets the same bytes with the record's ``t``). Each sample carries the publisher's id (its
         session's zid) as its source: a station takes samples from the vehicle's session only
         (keys.session_token). One SourceInfo per publisher, built once; the put costs the same with it
-        (bench figures in docs/links.md)."""
+        (bench figures in docs/links.md). No lock: a Zenoh publisher is safe to use from several threads
+        at once (zenoh-python's put borrows it shared and releases the interpreter lock; the Rust
+        publisher is Sync)."""
         data = encode(record)
-        pub = self.publishers[stream]
-        with self._lock:
-            pub.put(data, source_info=self._source_info[stream])
-        if self._on_publish is not None:
-            self._on_publish(stream, data, record.t or 0.0)
+        put, source_info = self._puts[stream]
+        put(data, source_info=source_info)
+        on_publish = self._on_publish
+        if on_publish is not None:
+            on_publish(stream, data, record.t or 0.0)
 
     def publish_camera(self, jpeg: bytes, header: dict[str, Any]) -> None:
         """One nose-camera frame on ``camera/jpeg``: the JPEG as the payload, ``header``
         (protocol.payloads.CameraFrameHeader) as JSON in the attachment. Lowest data priority and
         congestion control DROP: a slow link loses frames, never telemetry or replies."""
-        with self._lock:
+        with self._camera_lock:
             pub = self.publishers.get(keys.CAMERA_JPEG_KEY)
             if pub is None:
                 pub = self.publishers[keys.CAMERA_JPEG_KEY] = self._stack.enter_context(

@@ -139,6 +139,25 @@ def test_leak_by_threshold_and_by_rise_rate_disarms() -> None:
     assert not a.disarm and fs3.names() == []
 
 
+def test_leak_is_judged_once_per_reading_and_again_when_its_limits_change() -> None:
+    """The same AM2320 reading every tick: the alarm stays as it was (latched, cause present, clear
+    refused) until a new reading or a new limit; a live change of the limit judges the reading again
+    at once."""
+    fs, ev = monitor()
+    for t in (1.0, 1.02, 1.04):
+        a = fs.update(Inputs(t, armed=True, humidity_pct=72.0, humidity_t_s=1.0))
+    assert a.disarm and [e[1] for e in ev] == ["leak"]
+    with pytest.raises(ValueError, match="cause is present"):
+        fs.clear("leak", Inputs(1.06, armed=True, humidity_pct=72.0, humidity_t_s=1.0))
+    fs.cfg = FailsafeConfig(leak_humidity_pct=80.0)  # cmd/params: a live change
+    fs.update(Inputs(1.08, armed=True, humidity_pct=72.0, humidity_t_s=1.0))
+    assert fs.alarms["leak"].active is False  # the same reading, judged against the new limit
+    assert fs.clear("leak", Inputs(1.1, armed=True, humidity_pct=72.0, humidity_t_s=1.0)) == "leak"
+    fs.cfg = FailsafeConfig()
+    a = fs.update(Inputs(1.12, armed=True, humidity_pct=72.0, humidity_t_s=1.0))
+    assert a.disarm and fs.alarms["leak"].raised_s == 1.12  # above the old limit again: raised again
+
+
 def test_battery_warning_then_critical_by_charge_and_by_voltage() -> None:
     fs, _ = monitor()
     a = fs.update(Inputs(0.0, armed=True, battery_pct=24.0))
@@ -507,6 +526,67 @@ def test_values_not_read_are_null_never_stale_numbers() -> None:
         "remaining_s": None,
         "battery_v": None,
     }
+
+
+def test_telemetry_rounding_is_pythons_round_to_the_bit() -> None:
+    """The wire form of every number is ``round(x, n)``'s: the faster rounding gives the same double,
+    sign of zero included, on exact decimal ties and their neighbours, random values of every scale
+    (the vehicle clock's stamps among them), the extremes and non-floats."""
+    import struct
+
+    from onboard import telemetry as tm
+
+    def bits(x: Any) -> tuple[type, bytes]:
+        return type(x), struct.pack("<d", x)
+
+    rng = random.Random(13)
+    values: list[float] = [0.0, -0.0, 5e-7, -5e-7, 4.9e-7, 0.5, 1.5, 2.5, -2.5, 5e-324, -1e-300, 1e9, 1e13]
+    values += [1e15, 2.0**53, 1e308, -1e308, 0.012345649999999999, 123456.7890125, 2.675]
+    for nd in (2, 3, 4, 6, 7):
+        for _ in range(3000):
+            k = rng.randint(-(10**9), 10**9)
+            tie = float(f"{k}.5e-{nd}")  # exactly halfway in decimal, the nearest double either side
+            values += [tie, math.nextafter(tie, 0.0), math.nextafter(tie, math.inf)]
+            values.append(rng.uniform(-1.0, 1.0) * 10 ** rng.uniform(-9.0, 7.0))
+    for nd in (2, 3, 4, 6, 7):
+        for x in values:
+            assert bits(tm.rounded(x, nd)) == bits(round(x, nd)), (x, nd)
+            assert bits(tm.num(x, nd)) == bits(round(x, nd)), (x, nd)
+    assert tm.rounded(3, 6) == 3 and type(tm.rounded(3, 6)) is int  # an int stays an int, as round's
+    assert tm.stamp(2) == 2 and type(tm.stamp(2)) is int
+    assert tm.num(None) is None and tm.num(float("nan")) is None and tm.num(-math.inf) is None
+    assert tm.num(3) == 3.0 and type(tm.num(3)) is float
+
+
+def test_actuators_from_the_loop_states_is_the_same_record() -> None:
+    """The control loop's one-pass builder gives what :func:`telemetry.actuators` gives for the same
+    values (a limb never driven: no drive, no duty, not stalled; a non-finite value is null)."""
+    from types import SimpleNamespace
+
+    from onboard import telemetry as tm
+
+    three = [0.0123456789, 0.02, 0.03]
+    states = [
+        SimpleNamespace(drive=0.123456, stalled=True, duty_fraction=0.012345),
+        None,
+        SimpleNamespace(drive=float("nan"), stalled=False, duty_fraction=0.2),
+    ]
+    got = tm.actuators_of_states(1.0000004, 7, three, tm.NO_VECTOR, states, [0.1, -0.1], three)
+    want = tm.actuators(
+        1.0000004,
+        7,
+        three,
+        [None, None, None],
+        [0.123456, None, float("nan")],
+        [0.1, -0.1],
+        target_m=three,
+        stalled=[True, False, False],
+        duty_fraction=[0.012345, None, 0.2],
+    )
+    assert encode(got) == encode(want)
+    assert got.drive == [0.1235, None, None] and got.stalled == [True, False, False]
+    short = tm.actuators_of_states(1.0, 0, three, three, states[:2], [0.0, 0.0], three)
+    assert short.drive == [None] * 3 and short.duty_fraction == [None] * 3  # never a wrong shape
 
 
 def test_scheduler_stats_may_be_read_from_another_thread_while_it_runs() -> None:
