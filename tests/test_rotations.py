@@ -1,6 +1,11 @@
 """Rotations: the convention R = Rz(yaw) Ry(pitch) Rx(roll), quaternions w-first, against scipy."""
 
+import importlib.util
 import math
+import sys
+import types
+from importlib.machinery import EXTENSION_SUFFIXES
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -128,13 +133,28 @@ def test_rotation_vectors_and_cross():
     np.testing.assert_allclose(rot.skew(v[0]) @ v[1], np.cross(v[0], v[1]), atol=1e-15)
 
 
-def test_docstring_examples_run():
+def _with_examples(module: types.ModuleType, monkeypatch: pytest.MonkeyPatch) -> types.ModuleType:
+    """The module, or when it runs compiled (the optional build, docs/architecture.md), a copy run from
+    its .py source beside it: a compiled module keeps no docstrings for doctest to find."""
+    if not str(module.__file__).endswith(tuple(EXTENSION_SUFFIXES)):
+        return module
+    alias = "_source_" + module.__name__.replace(".", "_")
+    path = Path(str(module.__file__)).parent / (module.__name__.rpartition(".")[2] + ".py")
+    spec = importlib.util.spec_from_file_location(alias, path)
+    assert spec is not None and spec.loader is not None, path
+    source = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, alias, source)  # dataclasses look their module up while defined
+    spec.loader.exec_module(source)
+    return source
+
+
+def test_docstring_examples_run(monkeypatch: pytest.MonkeyPatch):
     import doctest
 
     import mechanism.kinematics
 
     for module in (rot, mechanism.kinematics):
-        result = doctest.testmod(module)
+        result = doctest.testmod(_with_examples(module, monkeypatch))
         assert result.attempted > 0 and result.failed == 0
 
 
