@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mechanism.geometry import Geometry
-from mechanism.kinematics import jacobian, singular_values_m_rad
+from mechanism.kinematics import _ik_constants, _rpy_of, jacobian, singular_values_m_rad
 from mechanism.rotations import matrix_to_rpy, rot_x, rot_z
 from mechanism.workspace import WorkspaceCheck, WorkspaceLimits, check_poses
 
@@ -98,6 +98,45 @@ class GaitParams:
 def gait_matrix(flap_rad: FloatArray | float, plane_rad: FloatArray | float) -> FloatArray:
     """Rz(plane) Rx(flap), broadcasting."""
     return rot_z(plane_rad) @ rot_x(flap_rad)
+
+
+class FlapPose:
+    """The strokes and the roll, pitch, yaw of the gait pose Rz(plane) Rx(flap), in plain floats, for the
+    vehicle's control tick: ``kinematics.strokes_m(geometry, gait_matrix(flap, plane))`` and
+    ``matrix_to_rpy`` of it without numpy's per-call overhead on a single 3x3 pose. R's entries are
+    written out (each is the one product the matrix product leaves, the other terms being exact zeros)
+    and l_i^2 = C_i + sum_k R_k M[k, i] is summed left to right, as numpy does here: the same floats
+    (tests/test_gaits.py; docs/performance.md, "The flapping path")."""
+
+    def __init__(self, geometry: Geometry) -> None:
+        M, C = _ik_constants(geometry)
+        self.geometry = geometry
+        self._limbs = tuple(
+            (tuple(float(M[k, i]) for k in range(9)), float(C[i]), float(geometry.limb_offset_m[i]))
+            for i in range(3)
+        )
+
+    def strokes_and_rpy(self, flap_rad: float, plane_rad: float) -> tuple[list[float], list[float]]:
+        """(strokes s_i in m, [roll, pitch, yaw] in rad) of Rz(plane_rad) Rx(flap_rad)."""
+        cf, sf = math.cos(flap_rad), math.sin(flap_rad)
+        cp, sp = math.cos(plane_rad), math.sin(plane_rad)
+        r = [cp, -sp * cf, sp * sf, sp, cp * cf, -(cp * sf), 0.0, sf, cf]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+        strokes = []
+        for (m0, m1, m2, m3, m4, m5, m6, m7, m8), c, offset in self._limbs:
+            sq = (
+                r00 * m0
+                + r01 * m1
+                + r02 * m2
+                + r10 * m3
+                + r11 * m4
+                + r12 * m5
+                + r20 * m6
+                + r21 * m7
+                + r22 * m8
+            )
+            strokes.append(math.sqrt(sq + c) - offset)
+        return strokes, _rpy_of(r)
 
 
 # --------------------------------------------------------------------------------------- limits
@@ -600,6 +639,14 @@ class GaitGenerator:
         plane = seg["plane_rad"].value(t_s)
         current = GaitParams(max(f, 0.0), min(max(a, 0.0), math.pi / 2), b, plane)
         return GaitState(flap, flap_rate, plane, seg["plane_rad"].rate(t_s), phase, current)
+
+    def angles(self, t_s: float) -> tuple[float, float]:
+        """(flap_rad, plane_rad) at ``t_s``: the same floats as :meth:`state`'s, without building the
+        state and its parameters (the vehicle asks for them on every control tick)."""
+        phase = self._phase(t_s)
+        seg = self._segments
+        flap = seg["bias_rad"].value(t_s) + seg["amplitude_rad"].value(t_s) * math.sin(phase)
+        return flap, seg["plane_rad"].value(t_s)
 
     def sample(self, t_s: float) -> FloatArray:
         """Platform orientation R (3, 3) at ``t_s``."""

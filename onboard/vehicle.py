@@ -26,6 +26,7 @@ import numpy as np
 from mechanism import kinematics
 from mechanism.gaits import (
     SINGULAR_SIGMA_M_RAD,
+    FlapPose,
     GaitGenerator,
     GaitLimits,
     GaitParams,
@@ -76,6 +77,7 @@ class Vehicle:
         self.limits = limits
         self.workspace = workspace_limits(limits)
         self.gait_limits = GaitLimits(geometry, self.workspace)
+        self._flap_pose = FlapPose(geometry)  # the gait's strokes and angles on each tick, in floats
         self.lo_m, self.hi_m = self.workspace.stroke_range_m(geometry)
         self.neutral_m = [float(x) for x in kinematics.strokes_m(geometry, np.eye(3))]
         neutral = check_poses(geometry, self.workspace, np.eye(3))
@@ -285,8 +287,9 @@ class Vehicle:
             R = self.experiment.pose(now_s)
             return self._clipped(kinematics.strokes_m(self.geometry, R)), [float(a) for a in matrix_to_rpy(R)]
         if self.mode == "gait" and self.gait is not None:
-            R = self._gait_matrix(now_s)
-            return self._clipped(kinematics.strokes_m(self.geometry, R)), [float(a) for a in matrix_to_rpy(R)]
+            # R(t) = Rz(plane) Rx(bias + amplitude sin(phase)), smoothed; its strokes and angles in floats
+            strokes, rpy = self._flap_pose.strokes_and_rpy(*self.gait.angles(now_s))
+            return self._clipped(strokes), rpy
         return list(self.neutral_m), [0.0, 0.0, 0.0]
 
     # -- helpers ---------------------------------------------------------------------------------
@@ -362,6 +365,3 @@ class Vehicle:
     def gait_ranges(self) -> dict[str, Any]:
         """The ranges ``cmd/gait`` accepts, for ``info.limits.gait`` (mechanism.gaits.GaitLimits.ranges)."""
         return self.gait_limits.ranges(GAIT_REFERENCE_AMPLITUDE_RAD)
-
-    def _gait_matrix(self, now_s: float) -> Any:
-        return self.gait.sample(now_s)  # R(t) = Rz(plane) Rx(bias + amplitude sin(phase)), smoothed

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mechanism.gaits import (
+    FlapPose,
     GaitGenerator,
     GaitLimitError,
     GaitParams,
@@ -16,8 +17,8 @@ from mechanism.gaits import (
     judge_gait,
 )
 from mechanism.geometry import Geometry
-from mechanism.kinematics import jacobian, limb_lengths_m, reachability
-from mechanism.rotations import rot_x, rot_z
+from mechanism.kinematics import jacobian, limb_lengths_m, reachability, strokes_m
+from mechanism.rotations import matrix_to_rpy, rot_x, rot_z
 from mechanism.workspace import WorkspaceLimits, check_poses
 
 D = math.radians
@@ -241,3 +242,29 @@ def test_a_repeated_request_keeps_the_running_transition():
     gen.set_params(GaitParams(0.2, D(30)), 0.9)  # resent mid-ramp
     for t in (0.9, 1.2, 1.5, 3.0):
         assert gen.state(t).flap_rad == pytest.approx(reference.state(t).flap_rad, abs=1e-12)
+
+
+def test_the_vehicles_float_path_is_the_gait_matrix_through_ik_and_matrix_to_rpy():
+    """What the control tick uses (GaitGenerator.angles, FlapPose) gives what the gait's matrix gives
+    through numpy's IK and matrix_to_rpy, through transitions of every parameter (random changes at
+    random instants, mid-transition included): the flap and plane the very same floats, the strokes and
+    angles to the last bits (the same products summed in the same order)."""
+    rng = np.random.default_rng(7)
+    gen, pose = GaitGenerator(), FlapPose(G)
+    t = 0.0
+    for _ in range(30):
+        gen.set_params(
+            GaitParams(
+                rng.uniform(0, 1), rng.uniform(0, D(35)), rng.uniform(-D(15), D(15)), rng.uniform(-2, 2)
+            ),
+            t,
+        )
+        for dt in rng.uniform(1e-3, 0.05, 40):
+            t += float(dt)
+            state = gen.state(t)
+            flap, plane = gen.angles(t)
+            assert (flap, plane) == (state.flap_rad, state.plane_rad)
+            strokes, rpy = pose.strokes_and_rpy(flap, plane)
+            R = gen.sample(t)
+            np.testing.assert_allclose(strokes, strokes_m(G, R), rtol=0, atol=1e-15)
+            np.testing.assert_allclose(rpy, matrix_to_rpy(R), rtol=0, atol=1e-15)
