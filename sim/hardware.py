@@ -10,6 +10,7 @@ buses. Each bus charges its clock speed and the Pi's per-transfer driver overhea
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -111,10 +112,44 @@ def _add_pwm(fake: FakeHardware) -> None:
     fake.bus.attach(WorldSyncedChip(FakeGeneralCall(servo, hbridge), world))  # SWRST on address 0x00
     fake.chips["pca9685_servo"] = servo
     fake.chips["pca9685_hbridge"] = hbridge
-    pairs = inv.hbridge_channels
-    world.connect_hbridge(lambda i: hbridge.duty(pairs[i][0]) - hbridge.duty(pairs[i][1]))
-    fins = inv.pectoral_channels
-    world.connect_servos(lambda i: servo.pulse_s(fins[i]))
+    world.connect_hbridge(HBridgeDrives(hbridge, inv.hbridge_channels))
+    world.connect_servos(ServoPulses(servo, inv.pectoral_channels))
+
+
+class HBridgeDrives:
+    """The world's H-bridge source: each limb's drive, its IN1 duty minus its IN2 duty, worked out again
+    only when the chip's outputs changed (``FakePCA9685.duties`` keeps them between writes)."""
+
+    def __init__(self, chip: FakePCA9685, pairs: Sequence[tuple[int, int]]) -> None:
+        self.chip = chip
+        self.channels = tuple(ch for pair in pairs for ch in pair)  # IN1, IN2 of limb 0, then limb 1...
+        self._duties: tuple[float, ...] | None = None
+        self._drives: tuple[float, ...] = ()
+
+    def __call__(self) -> tuple[float, ...]:
+        duties = self.chip.duties(self.channels)
+        if duties is not self._duties:
+            self._duties = duties
+            self._drives = tuple([duties[k] - duties[k + 1] for k in range(0, len(duties), 2)])
+        return self._drives
+
+
+class ServoPulses:
+    """The world's servo source: each pectoral's pulse width in seconds (its duty over the frequency),
+    worked out again only when the chip's outputs changed."""
+
+    def __init__(self, chip: FakePCA9685, channels: Sequence[int]) -> None:
+        self.chip = chip
+        self.channels = tuple(channels)
+        self._duties: tuple[float, ...] | None = None
+        self._pulses: tuple[float, ...] = ()
+
+    def __call__(self) -> tuple[float, ...]:
+        duties = self.chip.duties(self.channels)
+        if duties is not self._duties:
+            self._duties = duties
+            self._pulses = tuple([d / self.chip.frequency_hz() for d in duties])
+        return self._pulses
 
 
 def _add_adcs(fake: FakeHardware) -> None:

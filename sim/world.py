@@ -50,7 +50,14 @@ import numpy as np
 
 from drivers.clock import Clock
 from drivers.devices.inventory import DEFAULT_INVENTORY, Inventory
-from mechanism.kinematics import forward_kinematics, strokes_m
+from mechanism.kinematics import (
+    _angle,
+    _levenberg_marquardt,
+    _model_for,
+    _probe_weak_axis,
+    _rpy_of,
+    strokes_m,
+)
 
 GRAVITY_M_S2 = 9.80665
 L16_NO_LOAD_SPEED_M_S = 0.032
@@ -150,8 +157,10 @@ class World:
         self._injected_stall = [False, False, False]
         self._load = [0.0, 0.0, 0.0]
         self._pectoral_rad = [0.0, 0.0]
-        self._drive_source: Callable[[int], float] | None = None
-        self._pulse_source: Callable[[int], float | None] | None = None
+        self._drive_source: Callable[[], Sequence[float]] | None = None
+        self._pulse_source: Callable[[], Sequence[float | None]] | None = None
+        self._raw_drives: Sequence[float] | None = None  # the source's last answer, and it clamped:
+        self._clamped_drives: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.humidity_pct = 40.0
         self.temperature_c = 22.0
         self.ph = 7.0
@@ -159,7 +168,7 @@ class World:
         self.current_offset_a = 0.0
         self._battery_mah_used = 0.0
         self.imu_motion = True
-        self._fin_R = np.eye(3)  # the initial strokes are the neutral pose's
+        self._fin_R = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]  # row-major: the initial strokes' pose
         self._fin_strokes = list(self._stroke_m)
         self._fin_history: deque[tuple[float, tuple[float, float, float]]] = deque(maxlen=FIN_HISTORY)
         self._fin_history.append((self._t_s, (0.0, 0.0, 0.0)))
@@ -184,17 +193,19 @@ class World:
             with self._lock:
                 self.config = WorldConfig.from_inventory(inventory)
 
-    def connect_hbridge(self, drive_of_limb: Callable[[int], float]) -> None:
-        """``drive_of_limb(i)`` -> the H-bridge drive -1..1 of limb i (IN1 duty - IN2 duty)."""
+    def connect_hbridge(self, drives: Callable[[], Sequence[float]]) -> None:
+        """``drives()`` -> the H-bridge drives -1..1 of limbs 0, 1, 2 (IN1 duty - IN2 duty). It is asked
+        on every integration step: the same object back means the same drives."""
         with self._lock:
             self.advance()
-            self._drive_source = drive_of_limb
+            self._drive_source = drives
+            self._raw_drives = None
 
-    def connect_servos(self, pulse_of_fin: Callable[[int], float | None]) -> None:
-        """``pulse_of_fin(i)`` -> pulse width in seconds of pectoral i (0 left, 1 right), None = off."""
+    def connect_servos(self, pulses: Callable[[], Sequence[float | None]]) -> None:
+        """``pulses()`` -> pulse widths in seconds of pectorals 0 (left) and 1 (right), None = off."""
         with self._lock:
             self.advance()
-            self._pulse_source = pulse_of_fin
+            self._pulse_source = pulses
 
     # -- integration -----------------------------------------------------------------------------
     def advance(self) -> None:
@@ -223,17 +234,21 @@ class World:
         s, last = self._stroke_m, self._fin_strokes
         if max(abs(s[0] - last[0]), abs(s[1] - last[1]), abs(s[2] - last[2])) < FIN_SOLVE_MOVE_M:
             return
-        lengths = np.array(s) + g.limb_offset_m
-        fk = forward_kinematics(g, lengths, self._fin_R, tol_m=1e-10, max_iter=30)
-        self._fin_R = fk.R
+        offset = g.limb_offset_m
+        lengths = [s[0] + float(offset[0]), s[1] + float(offset[1]), s[2] + float(offset[2])]
+        self._fin_R = R = _warm_fk(g, lengths, self._fin_R)
         self._fin_strokes = list(s)
-        roll, pitch, yaw = fk.rpy_rad.tolist()  # the solver's own scalar matrix_to_rpy
+        roll, pitch, yaw = _rpy_of(R)  # the solver's own scalar matrix_to_rpy
         self._fin_history.append((self._t_s, (roll, pitch, yaw)))
 
-    def _drives(self) -> list[float]:
+    def _drives(self) -> tuple[float, float, float]:
         if self._drive_source is None:
-            return [0.0, 0.0, 0.0]
-        return [max(-1.0, min(1.0, float(self._drive_source(i)))) for i in range(3)]
+            return (0.0, 0.0, 0.0)
+        raw = self._drive_source()
+        if raw is not self._raw_drives:  # clamped again only when the outputs changed
+            d0, d1, d2 = (max(-1.0, min(1.0, float(d))) for d in raw)
+            self._raw_drives, self._clamped_drives = raw, (d0, d1, d2)
+        return self._clamped_drives
 
     def _move_actuator(self, i: int, drive: float, dt: float) -> None:
         if self._injected_stall[i]:
@@ -261,8 +276,9 @@ class World:
         if self._pulse_source is None:
             return
         step = SERVO_SLEW_RAD_S * dt
+        pulses = self._pulse_source()
         for i in range(2):
-            pulse = self._pulse_source(i)
+            pulse = pulses[i]
             if pulse is None or pulse <= 0:
                 continue  # no pulses: the servo does not drive
             target = (pulse - SERVO_NEUTRAL_S) * SERVO_RAD_PER_S_OF_PULSE
@@ -322,7 +338,7 @@ class World:
         with self._lock:
             self.advance()
             self._follow_fin(force=True)
-            return self._fin_R.copy()
+            return np.array(self._fin_R, dtype=np.float64).reshape(3, 3)
 
     def fin_rpy_true_rad(self, t_s: float | None = None) -> tuple[float, float, float]:
         """True roll, pitch, yaw of the fin now, or at a past time ``t_s`` (interpolated between the
@@ -509,6 +525,21 @@ class World:
 
     def battery_sense_volts(self) -> float:
         return self.battery_volts() * self.config.battery_divider_ratio
+
+
+def _warm_fk(geometry: Any, lengths_m: list[float], seed: list[float]) -> list[float]:
+    """``forward_kinematics(geometry, lengths_m, seed, tol_m=1e-10, max_iter=30).R`` (its warm start: a
+    local solve from ``seed``, and where that stalls on a singular saddle, the probes on both sides of
+    the weak axis, the one nearest the seed kept), row-major, without the numpy wrapper around the
+    scalar solver that costs about as much as the solve here; tests/test_world.py checks it against
+    forward_kinematics."""
+    model, tol_m, max_iter = _model_for(geometry), 1e-10, 30
+    sol = _levenberg_marquardt(model, lengths_m, seed, tol_m, max_iter)
+    if not sol.converged:
+        probes = _probe_weak_axis(model, lengths_m, sol.R, tol_m, max_iter)
+        if probes:
+            sol = min(probes, key=lambda p: _angle(p.R, seed))
+    return sol.R
 
 
 def _imu_profile(rng: random.Random) -> bytes:

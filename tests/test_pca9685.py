@@ -506,3 +506,25 @@ def test_docstring_examples_run():
 
     failed, tried = doctest.testmod(drivers.pca9685)
     assert tried > 0 and failed == 0
+
+
+def test_duties_are_the_duty_of_each_channel_kept_only_until_a_write_or_reset(rig):
+    """What the world reads on every integration step: the same answers as duty(), the same tuple back
+    while nothing changed, a new one after any write or reset, and never kept while settling."""
+    clock, bus, chip, _ = rig
+    channels = (0, 1, 3)
+    bus.write_byte_data(ADDR, regs.MODE1.address, regs.AI | regs.SLEEP)
+    bus.write_i2c_block_data(ADDR, regs.led_base(0), [0, 0, 0, 0x08])  # 0.5, but asleep
+    asleep = chip.duties(channels)
+    assert asleep == (0.0, 0.0, 0.0) and chip.duties(channels) is asleep
+    bus.write_byte_data(ADDR, regs.MODE1.address, regs.AI)  # awake: settling for 500 us
+    settling = chip.duties(channels)
+    assert settling == (0.0, 0.0, 0.0) and chip.duties(channels) is not settling
+    clock.advance(regs.OSC_SETTLE_S)
+    running = chip.duties(channels)
+    assert running == tuple(chip.duty(ch) for ch in channels) == (0.5, 0.0, 0.0)
+    assert chip.duties(channels) is running
+    bus.write_i2c_block_data(ADDR, regs.led_base(3), [0, 0, 0, 0x04])
+    assert chip.duties(channels) == (0.5, 0.0, 0.25)
+    chip.software_reset()
+    assert chip.duties(channels) == (0.0, 0.0, 0.0)

@@ -17,6 +17,7 @@ from drivers.devices.servo import HS5086WP
 from drivers.errors import ChipIOError
 from drivers.pca9685 import PCA9685
 from mechanism.geometry import Geometry
+from mechanism.kinematics import forward_kinematics
 from mechanism.rotations import quat_wxyz_to_matrix
 from sim.clock import VirtualClock
 from sim.hardware import FakeHardware, build_fake_hardware
@@ -279,3 +280,25 @@ def test_world_is_wired_like_the_inventory_unless_configured_explicitly() -> Non
     explicit = WorldConfig(ph_divider_ratio=0.6)
     with build_fake_hardware(World(VirtualClock(), config=explicit), inv) as hw:
         assert hw.world.config is explicit
+
+
+def test_the_true_fin_pose_is_the_warm_forward_kinematics_chain_of_the_strokes() -> None:
+    """Every re-solve of the true pose is forward_kinematics's warm start from the previous true pose
+    (the world calls its scalar solver directly): replayed through forward_kinematics, the same floats,
+    through the singular neutral pose and back."""
+    clock, g = VirtualClock(), Geometry.from_table2()
+    world = World(clock, geometry=g)
+    neutral = [world.actuator_stroke_m(i) for i in range(3)]
+    now, R = list(neutral), np.eye(3)
+    for k in range(60):
+        goal = [s + 0.012 * math.sin(0.2 * k + i) for i, s in enumerate(neutral)]
+        if k % 20 == 19:
+            goal = neutral  # the singular neutral: the solver's weak-axis probes
+        clock.advance(0.01)
+        for i, s in enumerate(goal):  # each stroke set is one re-solve
+            world.set_actuator_stroke_m(i, s)
+            now[i] = s
+            fk = forward_kinematics(g, np.add(now, g.limb_offset_m), R, tol_m=1e-10, max_iter=30)
+            R = fk.R
+            assert np.array_equal(world.fin_pose_true(), fk.R)
+            assert world.fin_rpy_true_rad() == tuple(fk.rpy_rad.tolist())

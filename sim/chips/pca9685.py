@@ -33,9 +33,12 @@ class FakePCA9685:
         self.address = address
         self.ignored_prescale_writes = 0
         self.software_resets = 0
+        self._generation = 0  # counts the writes and resets: what ``duties`` keeps is valid within one
+        self._kept: dict[tuple[int, ...], tuple[int, tuple[float, ...]]] = {}
         self._power_on()
 
     def _power_on(self) -> None:
+        self._generation += 1
         self._regs = bytearray(256)
         for r in regs.REGISTERS.values():
             self._regs[r.address : r.address + r.width_bytes] = r.to_bytes(r.reset)
@@ -89,6 +92,20 @@ class FakePCA9685:
         high = ((off & regs.COUNT_MASK) - (on & regs.COUNT_MASK)) % regs.COUNTS_PER_PERIOD
         return high / regs.COUNTS_PER_PERIOD
 
+    def duties(self, channels: tuple[int, ...]) -> tuple[float, ...]:
+        """:meth:`duty` of each of ``channels``. The outputs change only at a write or a reset, and with
+        time only while the oscillator settles: outside those 500 us the answer is kept (the same tuple)
+        until the next write or reset, since the world asks on every integration step."""
+        kept = self._kept.get(channels)
+        if kept is not None and kept[0] == self._generation:
+            return kept[1]
+        since = self._awake_since_s  # settled (or asleep) before the duties are read: they hold until a write
+        steady = since is None or self.clock.monotonic() - since >= regs.OSC_SETTLE_S
+        values = tuple([self.duty(ch) for ch in channels])
+        if steady:
+            self._kept[channels] = (self._generation, values)
+        return values
+
     def frequency_hz(self) -> float:
         prescale = self._regs[regs.PRE_SCALE.address]
         hz = _FREQUENCY_HZ.get(prescale)
@@ -104,6 +121,7 @@ class FakePCA9685:
     def i2c_write(self, data: bytes) -> None:
         if not data:
             return
+        self._generation += 1
         pointer = data[0]
         if regs.LED15_OFF_H < pointer < _ALL_LED_FIRST:
             raise nack(f"PCA9685 0x{self.address:02X}: reserved register 0x{pointer:02X}")
