@@ -24,7 +24,7 @@ from typing import TypeVar
 from drivers import pca9685_registers as regs
 from drivers.bus import I2CBus
 from drivers.clock import SYSTEM_CLOCK, Clock
-from drivers.errors import CorruptReading
+from drivers.errors import CorruptReading, DriverError
 from drivers.retry import with_retries
 
 T = TypeVar("T")
@@ -302,7 +302,7 @@ class PCA9685:
             if not check:
                 return
             got = self._read_block(address, len(data))
-            if all((g ^ d) & ~ignore_mask & 0xFF == 0 for g, d in zip(got, data)):
+            if got == data or all((g ^ d) & ~ignore_mask & 0xFF == 0 for g, d in zip(got, data)):
                 return
         raise CorruptReading(
             f"PCA9685 at 0x{self.address:02X}: register 0x{address:02X} reads back {_hex(got)} "
@@ -318,23 +318,35 @@ class PCA9685:
             )
 
     def _write_byte(self, address: int, value: int) -> None:
-        self._transfer(lambda: self.bus.write_byte_data(self.address, address, value), f"0x{address:02X}")
+        self._transfer(lambda: self.bus.write_byte_data(self.address, address, value), address)
 
     def _read_byte(self, address: int) -> int:
-        return int(self._transfer(lambda: self.bus.read_byte_data(self.address, address), f"0x{address:02X}"))
+        return int(self._transfer(lambda: self.bus.read_byte_data(self.address, address), address))
 
     def _read_block(self, address: int, length: int) -> list[int]:
         if length == 1:
             return [self._read_byte(address)]
-        what = f"0x{address:02X}"
-        return list(self._transfer(lambda: self.bus.read_i2c_block_data(self.address, address, length), what))
+        return list(
+            self._transfer(lambda: self.bus.read_i2c_block_data(self.address, address, length), address)
+        )
 
     def _write_block(self, address: int, data: list[int]) -> None:
-        self._transfer(lambda: self.bus.write_i2c_block_data(self.address, address, data), f"0x{address:02X}")
+        self._transfer(lambda: self.bus.write_i2c_block_data(self.address, address, data), address)
 
-    def _transfer(self, action: Callable[[], T], register: str) -> T:
-        what = f"PCA9685 at 0x{self.address:02X}: register {register}"
-        return with_retries(action, what=what, clock=self.clock, attempts=self.attempts)
+    def _transfer(self, action: Callable[[], T], register: int) -> T:
+        """``with_retries``, its first attempt made here: on the hot path, the retry machinery and its
+        message are built only when a transfer fails."""
+        if self.attempts >= 1:  # (fewer: with_retries refuses the count, before any transfer)
+            try:
+                return action()
+            except DriverError:
+                raise
+            except OSError as exc:
+                failed: OSError | None = exc
+        else:
+            failed = None
+        what = f"PCA9685 at 0x{self.address:02X}: register 0x{register:02X}"
+        return with_retries(action, what=what, clock=self.clock, attempts=self.attempts, failed=failed)
 
 
 def _count_bytes(pair: tuple[int, int]) -> tuple[int, int, int, int]:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal, NamedTuple, Protocol
 
 from drivers.clock import SYSTEM_CLOCK, Clock
 from drivers.errors import DriverError
@@ -132,8 +132,10 @@ class ActuatorGains:
             raise ValueError(f"hold must be 'brake' or 'coast', got {self.hold!r}")
 
 
-@dataclass(frozen=True)
-class ActuatorState:
+class ActuatorState(NamedTuple):
+    """One loop step's outcome; a NamedTuple because three are built every control tick and a frozen
+    dataclass costs several times more to construct."""
+
     position_m: float | None
     setpoint_m: float | None
     drive: float  # -1..1 as applied, positive extends
@@ -370,11 +372,15 @@ class L16Actuator:
 
     def _write_both(self, out1: Output, out2: Output) -> bool:
         """Both inputs in one block write when both changed and are adjacent; False if not applicable."""
-        set_duties = getattr(self.pwm, "set_duties", None)
-        first = min(self.in1_channel, self.in2_channel)
-        changed = self._written.get(self.in1_channel) != out1 and self._written.get(self.in2_channel) != out2
-        if set_duties is None or not changed or abs(self.in1_channel - self.in2_channel) != 1:
+        if abs(self.in1_channel - self.in2_channel) != 1:
             return False
+        written = self._written
+        if written.get(self.in1_channel) == out1 or written.get(self.in2_channel) == out2:
+            return False  # one input at most changes: it alone is written
+        set_duties = getattr(self.pwm, "set_duties", None)
+        if set_duties is None:
+            return False
+        first = min(self.in1_channel, self.in2_channel)
         by_channel = {self.in1_channel: out1, self.in2_channel: out2}
         self._written.pop(self.in1_channel, None)
         self._written.pop(self.in2_channel, None)
