@@ -528,3 +528,17 @@ def test_duties_are_the_duty_of_each_channel_kept_only_until_a_write_or_reset(ri
     assert chip.duties(channels) == (0.5, 0.0, 0.25)
     chip.software_reset()
     assert chip.duties(channels) == (0.0, 0.0, 0.0)
+
+
+def test_led_block_writes_mask_the_reserved_bits_and_roll_over_after_led15(rig):
+    """A block within the LED registers (the drivers' every output write) lands byte by byte as the
+    datasheet says: _H bits 7:5 reserved (read 0), the pointer past LED15_OFF_H back at MODE1."""
+    clock, bus, chip, _ = rig
+    wake(bus, clock)
+    bus.write_i2c_block_data(ADDR, regs.led_base(14), [0xFF] * 8)  # LED14_ON_L .. LED15_OFF_H
+    assert chip.counts(14) == chip.counts(15) == (0x1FFF, 0x1FFF)
+    assert bus.read_i2c_block_data(ADDR, regs.led_base(15), 4) == [0xFF, 0x1F, 0xFF, 0x1F]
+    assert list(chip.i2c_read(1)) == [regs.AI]  # the read ended at 0x45: the pointer rolled to MODE1
+    chip.i2c_write(bytes([regs.led_base(15), 1, 2, 3, 4]))
+    assert list(chip.i2c_read(1)) == [regs.AI]  # so did the write
+    assert chip.counts(15) == (0x0201, 0x0403)

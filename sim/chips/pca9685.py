@@ -125,6 +125,15 @@ class FakePCA9685:
         pointer = data[0]
         if regs.LED15_OFF_H < pointer < _ALL_LED_FIRST:
             raise nack(f"PCA9685 0x{self.address:02X}: reserved register 0x{pointer:02X}")
+        n = len(data) - 1
+        if n and self._in_led_block(pointer, n):  # the drivers' hot path: the byte loop below, at once
+            r = self._regs
+            for address in range(pointer, pointer + n):
+                value = data[address - pointer + 1]
+                r[address] = value & 0x1F if (address - regs.LED0_ON_L) % 2 else value  # _H bits 7:5
+            self._pointer = 0 if pointer + n - 1 == regs.LED15_OFF_H else pointer + n
+            self._restart_pending = False  # as below: a PWM write then STOP clears RESTART
+            return
         self._pointer = pointer
         wrote_pwm = False
         for value in data[1:]:
@@ -135,6 +144,10 @@ class FakePCA9685:
             self._restart_pending = False  # datasheet 7.3.1.1: a PWM write then STOP clears RESTART
 
     def i2c_read(self, length: int) -> bytes:
+        p = self._pointer
+        if length and self._in_led_block(p, length):  # LED registers read as stored: the loop at once
+            self._pointer = 0 if p + length - 1 == regs.LED15_OFF_H else p + length
+            return bytes(self._regs[p : p + length])
         out = bytearray()
         for _ in range(length):
             out.append(self._read_reg(self._pointer))
@@ -142,6 +155,15 @@ class FakePCA9685:
         return bytes(out)
 
     # -- behaviour -------------------------------------------------------------------------------
+    def _in_led_block(self, pointer: int, n: int) -> bool:
+        """n bytes from ``pointer`` stay within LED0_ON_L..LED15_OFF_H with auto-increment on: each goes
+        to the next LED register, and the pointer rolls over only after LED15_OFF_H."""
+        return (
+            bool(self._regs[regs.MODE1.address] & regs.AI)
+            and regs.LED0_ON_L <= pointer
+            and pointer + n - 1 <= regs.LED15_OFF_H
+        )
+
     def _advance(self) -> None:
         if not self._regs[regs.MODE1.address] & regs.AI:
             return
