@@ -283,13 +283,23 @@ def print_plans(calls: int) -> None:
     ]
     for what, inv, hz, overhead_s in plans:
         sched = schedule_costs(inv, calls, lean=True, control_hz=hz, overhead_s=overhead_s)
-        wiper, hb, power = sched.tasks[0], sched.tasks[1], sched.tasks[2]
-        io_s = wiper.elapsed_s + hb.elapsed_s
-        ads1_busy = wiper.rate_hz * wiper.elapsed_s + power.rate_hz * power.elapsed_s / 2
-        print(
-            f"  {what:58s} {hz:7.0f} {wiper.elapsed_s * 1e3:8.2f} {hb.elapsed_s * 1e3:8.2f} "
-            f"{io_s * 1e3:7.2f} {io_s * hz * 100:6.1f}% {ads1_busy * 100:10.1f}%"
-        )
+        print_plan(what, hz, sched.tasks[0], sched.tasks[1], sched.tasks[2])
+    # what bauv-onboard runs (onboard/hardware.py): the lean wiper scan, but the H-bridge board with the
+    # driver's default, every output write read back (a corrupted write seen at once, not within 1 s)
+    hz = Rates().actuator_hz
+    lean = schedule_costs(DEFAULT_INVENTORY, calls, lean=True, control_hz=hz)
+    careful = schedule_costs(DEFAULT_INVENTORY, calls, lean=False, control_hz=hz)
+    what = "as bauv-onboard runs it: chosen, H-bridge writes read back"
+    print_plan(what, hz, lean.tasks[0], careful.tasks[1], lean.tasks[2])
+
+
+def print_plan(what: str, hz: float, wiper: Cost, hb: Cost, power: Cost) -> None:
+    io_s = wiper.elapsed_s + hb.elapsed_s
+    ads1_busy = wiper.rate_hz * wiper.elapsed_s + power.rate_hz * power.elapsed_s / 2
+    print(
+        f"  {what:58s} {hz:7.0f} {wiper.elapsed_s * 1e3:8.2f} {hb.elapsed_s * 1e3:8.2f} "
+        f"{io_s * 1e3:7.2f} {io_s * hz * 100:6.1f}% {ads1_busy * 100:10.1f}%"
+    )
 
 
 def _cols(c: Cost) -> str:
