@@ -25,6 +25,10 @@ from setuptools.command.build_ext import build_ext
 # The fin estimator's update and the scalar kinematics it calls (the service's largest single part):
 # float arithmetic on lists, which mypyc turns into C doubles. Only modules whose tests do not replace
 # their attributes (a compiled module's functions cannot be monkeypatched).
+# Measured and left out (docs/performance.md, "Session 5 changes"): drivers/bno055.py, drivers/ads1115.py
+# and onboard/failsafes.py compile (ads1115.py needs lean_check_every typed object to refuse 1.5 with its
+# own ValueError) and pass their tests, but gain nothing measurable in the service; onboard/telemetry.py
+# is not the same program (mypyc reads float | int as float: stamp(2) would give 2.0).
 COMPILED = ["mechanism/kinematics.py", "mechanism/estimator.py"]
 # No fused multiply-add: each product and sum rounded as CPython rounds it, so the compiled modules
 # give the same floats as the source (gcc contracts a * b + c by default where the CPU has FMA: aarch64).

@@ -14,6 +14,15 @@ are its answers the pure-Python ones, and how much CPU does it save?
 3. Prints, per case, whether every answer is the same float (every field of every estimate) and the
    largest difference, and the thread CPU per call of each, best of ``--repeat`` passes, with the
    ratio compiled / pure of the same round.
+
+    python bench/compiled.py --loop 4 [--against MODULES] [--loop-args "--seconds 10 --fifo 10"]
+
+instead runs the service itself: ``bench/loop.py --breakdown`` with the loop arguments, alternately on
+the baseline and on the build of setup.py's COMPILED, ``--loop`` pairs. The baseline is the checkout
+(pure Python), or with ``--against`` (setup.py paths, comma-separated, e.g.
+``mechanism/kinematics.py,mechanism/estimator.py``) a second build of those modules only. It prints
+each run's load average, ``modules:`` line (what each run loaded, so the comparison is known to be
+real), the service's share of a core, the tasks' and the parts' CPU, and the worst p99 jitter.
 """
 
 from __future__ import annotations
@@ -22,6 +31,8 @@ import argparse
 import json
 import math
 import os
+import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -39,11 +50,17 @@ SIGMA_L_M = 8.4e-6  # the default wiper noise as a length (tests/test_fin_estima
 # ------------------------------------------------------------------------------------------- build
 
 
-def build(into: Path) -> float:
-    """Copy the sources and setup.py into ``into`` and compile there in place; the build's seconds."""
+def build(into: Path, modules: list[str] | None = None) -> float:
+    """Copy the sources and setup.py into ``into`` and compile there in place (setup.py's COMPILED, or
+    ``modules`` instead); the build's seconds."""
     for pkg in PACKAGES:
         shutil.copytree(ROOT / pkg, into / pkg, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
-    shutil.copy(ROOT / "setup.py", into / "setup.py")
+    setup_py = (ROOT / "setup.py").read_text()
+    if modules is not None:
+        setup_py, n = re.subn(r"^COMPILED = \[.*?\]$", f"COMPILED = {modules!r}", setup_py, flags=re.M | re.S)
+        if n != 1:
+            sys.exit("compiled.py: setup.py has no one `COMPILED = [...]` list to replace")
+    (into / "setup.py").write_text(setup_py)
     t0 = time.monotonic()
     run = subprocess.run(
         [sys.executable, "setup.py", "build_ext", "--inplace"],
@@ -201,12 +218,88 @@ def run_worker(root: Path, repeat: int) -> dict[str, Any]:
     return result
 
 
+# ------------------------------------------------------------------------------- in the service
+
+_LOOP_FIGURES = {  # bench/loop.py's lines -> the figure's name
+    "load": r"load average at start ([\d.]+), at end ([\d.]+)",
+    "modules": r"^modules: (.*)$",
+    "service %": r"the service itself\s+([\d.]+) %",
+    "whole %": r"whole process\s+([\d.]+) %",
+    "p99 ms": r"worst p99 jitter of the >= 10 Hz tasks: ([\d.]+) ms",
+}
+_TASK_ROW = re.compile(r"^  (\w+)\s+([\d.]+)\s+(\d+)\s+\d+%$", re.M)
+_PART_ROW = re.compile(r"^  ((?:control|imu|any|events)[^%]*?)\s{2,}([\d.]+)\s+(\d+)\s+([\d.]+)$", re.M)
+
+
+def run_loop(tree: Path, loop_args: list[str]) -> dict[str, Any]:
+    """One run of ``tree``'s bench/loop.py --breakdown (it puts ``tree`` first on its path; what the
+    tree lacks, the simulator for one, comes from the checkout); its figures."""
+    cmd = [sys.executable, str(tree / "bench" / "loop.py"), *loop_args, "--breakdown"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    if done.returncode != 0:
+        sys.exit(f"compiled.py: bench/loop.py failed on {tree}:\n{done.stderr[-3000:]}")
+    out: dict[str, Any] = {}
+    for name, pattern in _LOOP_FIGURES.items():
+        m = re.search(pattern, done.stdout, re.M)
+        if m is None:
+            sys.exit(f"compiled.py: no {name!r} in bench/loop.py's output:\n{done.stdout[-3000:]}")
+        out[name] = m.group(1) if name == "modules" else "-".join(m.groups())
+    out["tasks us/run"] = {m.group(1): int(m.group(3)) for m in _TASK_ROW.finditer(done.stdout)}
+    out["parts us/call"] = {m.group(1).strip(): int(m.group(3)) for m in _PART_ROW.finditer(done.stdout)}
+    return out
+
+
+def loop_mode(args: argparse.Namespace, into: Path) -> None:
+    build_dir = into / "build-compiled"
+    build_dir.mkdir()
+    print(f"building setup.py's compiled modules in {build_dir} ...", flush=True)
+    print(f"  built in {build(build_dir):.1f} s")
+    baseline = ("pure", ROOT)
+    if args.against:
+        against_dir = into / "build-against"
+        against_dir.mkdir()
+        modules = [m.strip() for m in args.against.split(",") if m.strip()]
+        print(f"building {', '.join(modules)} in {against_dir} ...", flush=True)
+        print(f"  built in {build(against_dir, modules):.1f} s")
+        baseline = ("against", against_dir)
+    builds = [baseline, ("compiled", build_dir)]
+    for _, tree in builds[1 if baseline[0] == "pure" else 0 :]:
+        shutil.copytree(ROOT / "bench", tree / "bench", ignore=shutil.ignore_patterns("__pycache__"))
+    loop_args = shlex.split(args.loop_args)
+    runs: list[tuple[str, dict[str, Any]]] = []
+    for k in range(args.loop):
+        for label, tree in builds:
+            r = run_loop(tree, loop_args)
+            runs.append((label, r))
+            print(f"pair {k + 1} {label:>8}: {r['modules']}", flush=True)
+    tasks = ["control", "imu"]
+    parts = sorted(
+        {p for _, r in runs for p in r["parts us/call"]}, key=lambda p: -runs[0][1]["parts us/call"].get(p, 0)
+    )
+    print(f"\nbench/loop.py {' '.join(loop_args)} --breakdown, alternating ({len(runs)} runs)")
+    head = ["run", "load", "service %", "whole %", "p99 ms", *(f"{t} us/run" for t in tasks), *parts]
+    print(" | ".join(head))
+    for i, (label, r) in enumerate(runs):
+        cells = [f"{i // 2 + 1} {label}", r["load"], r["service %"], r["whole %"], r["p99 ms"]]
+        cells += [str(r["tasks us/run"].get(t, "-")) for t in tasks]
+        cells += [str(r["parts us/call"].get(p, "not timed")) for p in parts]
+        print(" | ".join(cells))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=2, help="pure/compiled worker pairs, alternating")
     ap.add_argument("--repeat", type=int, default=3, help="timed passes per case in each worker (best kept)")
     ap.add_argument("--keep", metavar="DIR", default=None, help="build in DIR (empty or new) and keep it")
     ap.add_argument("--worker", metavar="ROOT", default=None, help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--loop", type=int, default=0, metavar="PAIRS", help="run bench/loop.py on the builds instead"
+    )
+    ap.add_argument(
+        "--against", default="", help="--loop's baseline: a build of these setup.py paths (not pure)"
+    )
+    ap.add_argument("--loop-args", default="--seconds 10 --fifo 10", help="bench/loop.py's arguments")
     args = ap.parse_args()
     if args.worker is not None:
         worker(args.worker, args.repeat)
@@ -214,6 +307,14 @@ def main() -> None:
     tmp = None if args.keep else tempfile.TemporaryDirectory(prefix="bauv-compiled-")
     into = Path(args.keep if args.keep else tmp.name)  # type: ignore[union-attr]  # tmp is set without --keep
     into.mkdir(parents=True, exist_ok=True)
+    if args.loop:
+        print(f"load average {os.getloadavg()[0]:.2f} ({os.cpu_count()} cores)")
+        try:
+            loop_mode(args, into)
+        finally:
+            if tmp is not None:
+                tmp.cleanup()
+        return
     try:
         print(f"load average {os.getloadavg()[0]:.2f} ({os.cpu_count()} cores)")
         print(f"building setup.py's compiled modules in {into} ...", flush=True)

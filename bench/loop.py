@@ -190,6 +190,7 @@ class TaskCpu:
         self.sim = sim
         self.cpu_s: dict[str, float] = {}
         self.part_s: dict[str, tuple[int, float]] = {}  # label -> (calls, CPU s)
+        self.untimed: list[str] = []  # parts that could not be wrapped: methods of compiled classes
         for task in tasks:
             task.run = self._timed(task.name, task.run)
 
@@ -210,7 +211,10 @@ class TaskCpu:
                 n, cpu = self.part_s.get(label, (0, 0.0))
                 self.part_s[label] = (n + 1, cpu + (clock() - t0) - (bus() - b0))
 
-        setattr(owner, attr, part)
+        try:
+            setattr(owner, attr, part)
+        except AttributeError:  # a compiled class's methods are read-only (the optional build): not timed
+            self.untimed.append(label)
 
     def _timed(self, name: str, fn: Callable[[float], None]) -> Callable[[float], None]:
         clock, bus = time.thread_time, self.sim.thread_bus_s
@@ -679,6 +683,8 @@ def report_task_cpu(task_cpu: TaskCpu, wall_s: float, runs: dict[str, int], serv
         print(f"{'parts (inclusive)':<40}{'% core':>8}{'us/call':>9}{'calls/s':>9}")
         for label, (n, cpu) in sorted(task_cpu.part_s.items(), key=lambda kv: -kv[1][1]):
             print(f"  {label:<38}{100 * cpu / wall_s:>8.2f}{1e6 * cpu / max(n, 1):>9.0f}{n / wall_s:>9.1f}")
+    for label in task_cpu.untimed:
+        print(f"  {label:<38}  not timed: a method of a compiled class cannot be wrapped")
 
 
 if __name__ == "__main__":

@@ -211,13 +211,15 @@ class BNO055Stats:
     last_error: str = ""
 
 
-def _burst_span(name: str) -> slice:
+def _burst_span(name: str) -> tuple[int, int]:
     reg = PAGE0[name]
     start = reg.address - BURST_START
-    return slice(start, start + reg.width_bytes)
+    return start, start + reg.width_bytes
 
 
-# each data register's place in the burst, computed once (the hot path slices 60 bursts a second)
+# each data register's place in the burst, computed once (the hot path slices 60 bursts a second); as
+# (start, stop) integers, not slice objects: the optional compiled build (docs/architecture.md) indexes
+# bytes by integers only
 _BURST_SPANS = {
     name: _burst_span(name)
     for name in (
@@ -235,7 +237,8 @@ _BURST_SPANS = {
 
 
 def _burst_slice(raw: bytes, name: str) -> bytes:
-    return raw[_BURST_SPANS[name]]
+    start, stop = _BURST_SPANS[name]
+    return raw[start:stop]
 
 
 def _burst_struct() -> struct.Struct:

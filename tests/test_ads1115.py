@@ -11,6 +11,7 @@ from drivers.retry import with_retries
 from sim.chips.ads1115 import FakeADS1115, volts_to_code
 from sim.clock import VirtualClock
 from sim.fakebus import FakeBus
+from tests.compiled_helpers import with_examples
 
 ADDR = 0x48
 
@@ -384,12 +385,13 @@ def test_a_conversion_that_never_starts_is_reported():
         ADS1115(bus, clock=clock).read_volts(0)
 
 
-def test_docstring_examples_run():
+def test_docstring_examples_run(monkeypatch: pytest.MonkeyPatch):
     import doctest
 
     import drivers.ads1115
 
-    failed, tried = doctest.testmod(drivers.ads1115)
+    # from the source when the module runs compiled (tests/compiled_helpers.py)
+    failed, tried = doctest.testmod(with_examples(drivers.ads1115, monkeypatch))
     assert tried > 0 and failed == 0
 
 

@@ -8,6 +8,7 @@ start on a busy host, and a motion command right after clearing ``link_lost``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import queue
@@ -122,6 +123,20 @@ def test_staleness_does_not_count_a_host_stall_but_a_chip_quiet_while_the_host_r
     assert h.state(clock.monotonic(), w.stalled_s) == "stale"
 
 
+class _LateScans:
+    """An ADS1115 driver whose scans start ``late_s`` of the virtual clock after they are asked for."""
+
+    def __init__(self, adc: Any, clock: VirtualClock, late_s: float) -> None:
+        self.adc, self.clock, self.late_s = adc, clock, late_s
+
+    def read_channels(self, *args: Any, **kw: Any) -> Any:
+        self.clock.advance(self.late_s)
+        return self.adc.read_channels(*args, **kw)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.adc, name)
+
+
 def test_a_first_read_that_takes_long_is_fresh_when_it_ends() -> None:
     """On a busy host the first limb scan may take most of a second: its result is as fresh as its
     end, so the failsafe check right after it must not find the chip stale."""
@@ -130,15 +145,11 @@ def test_a_first_read_that_takes_long_is_fresh_when_it_ends() -> None:
     hw = wiring.hardware
     try:
         hw.start_reading("control", clock.monotonic())
-        assert hw.limb_adc.driver is not None
-        adc = hw.limb_adc.driver.adc
-        scan = adc.read_channels
-
-        def slow_scan(*args: Any, **kw: Any) -> Any:
-            clock.advance(0.7)  # the thread was hardly scheduled
-            return scan(*args, **kw)
-
-        adc.read_channels = slow_scan  # type: ignore[method-assign]  # a slow scan, for this read only
+        limb = hw.limb_adc.driver
+        assert limb is not None
+        # the thread was hardly scheduled: each scan starts 0.7 s late (the driver wrapped, not patched:
+        # a compiled driver's methods cannot be replaced, docs/architecture.md)
+        hw.limb_adc.driver = dataclasses.replace(limb, adc=_LateScans(limb.adc, clock, 0.7))  # type: ignore[arg-type]
         started = clock.monotonic()
         positions = hw.read_limb_positions_m(started)
         assert all(p is not None for p in positions)

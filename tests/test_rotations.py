@@ -1,10 +1,6 @@
 """Rotations: the convention R = Rz(yaw) Ry(pitch) Rx(roll), quaternions w-first, against scipy."""
 
-import importlib.util
 import math
-import sys
-import types
-from importlib.machinery import EXTENSION_SUFFIXES
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mechanism import rotations as rot
+from tests.compiled_helpers import with_examples
 
 RNG = np.random.default_rng(2235)
 
@@ -133,34 +130,18 @@ def test_rotation_vectors_and_cross():
     np.testing.assert_allclose(rot.skew(v[0]) @ v[1], np.cross(v[0], v[1]), atol=1e-15)
 
 
-def _with_examples(module: types.ModuleType, monkeypatch: pytest.MonkeyPatch) -> types.ModuleType:
-    """The module, or when it runs compiled (the optional build, docs/architecture.md), a copy run from
-    its .py source beside it: a compiled module keeps no docstrings for doctest to find."""
-    if not str(module.__file__).endswith(tuple(EXTENSION_SUFFIXES)):
-        return module
-    alias = "_source_" + module.__name__.replace(".", "_")
-    path = Path(str(module.__file__)).parent / (module.__name__.rpartition(".")[2] + ".py")
-    spec = importlib.util.spec_from_file_location(alias, path)
-    assert spec is not None and spec.loader is not None, path
-    source = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, alias, source)  # dataclasses look their module up while defined
-    spec.loader.exec_module(source)
-    return source
-
-
 def test_docstring_examples_run(monkeypatch: pytest.MonkeyPatch):
     import doctest
 
     import mechanism.kinematics
 
     for module in (rot, mechanism.kinematics):
-        result = doctest.testmod(_with_examples(module, monkeypatch))
+        result = doctest.testmod(with_examples(module, monkeypatch))
         assert result.attempted > 0 and result.failed == 0
 
 
 def test_docs_conventions_state_what_the_code_does():
     """docs/conventions.md's statements, each checked against mechanism.rotations."""
-    from pathlib import Path
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "conventions.md").read_text()
     assert "R = Rz(yaw) · Ry(pitch) · Rx(roll)" in doc and "[w, x, y, z]" in doc
