@@ -335,8 +335,15 @@ def test_station_side_times_out_cleanly_when_the_vehicle_is_silent():
     end = StationEnd(station_side, ser, VEHICLE)
     end.start()
     try:
-        wait_for(lambda: list(station.info.peers_zid()), 10.0, "station end reachable")
-        replies = list(station.get(f"bauv/{VEHICLE}/cmd/stop", payload=b'{"station":"s1"}', timeout=6.0))
+        # the peer is listed as soon as the transport opens, its queryable a little later: a query sent in
+        # between gets no reply at all, so ask again until the station end answers
+        replies: list[zenoh.Reply] = []
+
+        def answered() -> bool:
+            replies[:] = station.get(f"bauv/{VEHICLE}/cmd/stop", payload=b'{"station":"s1"}', timeout=6.0)
+            return bool(replies)
+
+        wait_for(answered, 20.0, "the station end's answer")
         reply = reply_json(replies[0])
         assert reply["ok"] is False and "no reply from the vehicle" in reply["error"]
         assert not end.link_up
@@ -521,7 +528,8 @@ def test_the_station_drives_a_real_vehicle_over_the_tether_unchanged():
         # downsampled to fit the line: the status held to 2 Hz (StatusGate), the five telemetry streams share
         # what it leaves of the 11.5 kB/s line, max-min fair in bytes (about 1.1 kB/s each since status and
         # the fin's record grew): the vehicle's 60 Hz IMU (229 B) is allowed ~4.8 Hz
-        wait_for(lambda: dash.link.store.rate_hz("imu") > 3.0, 10.0, "the IMU at more than 3 Hz")
+        # (the shares settle over the first seconds; a loaded machine slows that: a generous deadline)
+        wait_for(lambda: dash.link.store.rate_hz("imu") > 3.0, 20.0, "the IMU at more than 3 Hz")
         assert v_end.status_gate.held > 0 and dash.link.store.count("status") > 0
         # the checklist's results and the experiment report are queries the station makes: they cross too
         checklist = query_one(station, keys.checklist(VEHICLE), timeout_s=QUERY_TIMEOUT_S + 2.0)
