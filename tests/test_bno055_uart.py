@@ -7,12 +7,9 @@ reset is stamped before the driver's virtual 650 ms wait starts, and begin() cos
 
 from __future__ import annotations
 
-import fcntl
 import math
 import os
 import select
-import struct
-import termios
 import threading
 import time
 import tty
@@ -301,12 +298,19 @@ class _ScriptedPty:
 
     BYTE_S = 10 / 115200
 
-    def __init__(self, replies: list[bytes], piece: int, *, handover_at: int | None = None) -> None:
+    def __init__(
+        self,
+        replies: list[bytes],
+        piece: int,
+        *,
+        handover_at: int | None = None,
+        resume: threading.Event | None = None,
+    ) -> None:
         self.replies = list(replies)
         self.piece = piece
-        self.handover_at = (
-            handover_at  # write this many bytes, wait until the port has taken them, then the rest
-        )
+        # write this many bytes, wait until the reader has them (``resume`` set), then the rest
+        self.handover_at = handover_at
+        self.resume = resume
         self.frames: list[bytes] = []
         self._master, self._slave = os.openpty()
         tty.setraw(self._master)
@@ -335,13 +339,13 @@ class _ScriptedPty:
                     os.write(self._master, reply[i : i + self.piece])
 
     def _hand_over(self, reply: bytes) -> None:
-        """The first ``handover_at`` bytes, then (once the reader has taken them: the slave's input queue
-        is empty) the rest in one write: the reader's first read gets exactly the first part."""
-        assert self.handover_at is not None
+        """The first ``handover_at`` bytes, then, once the reader has taken them (the test sets ``resume``),
+        the rest in one write: the reader's first read gets exactly the first part. (The slave's input
+        queue cannot tell: a pty hands the master's writes to it asynchronously, so it can read empty
+        before the first part has even arrived.)"""
+        assert self.handover_at is not None and self.resume is not None
         os.write(self._master, reply[: self.handover_at])
-        deadline = time.monotonic() + 2.0
-        while _queued(self._slave) and time.monotonic() < deadline:
-            time.sleep(0.0005)
+        self.resume.wait(2.0)  # a reader that never signals gets the rest late, and times out: the test fails
         os.write(self._master, reply[self.handover_at :])
 
     def __enter__(self) -> _ScriptedPty:
@@ -355,11 +359,6 @@ class _ScriptedPty:
 
 
 BURST_REPLY = bytes([0xBB, 47]) + bytes(range(47))
-
-
-def _queued(fd: int) -> int:
-    """Bytes waiting in a terminal's input queue (FIONREAD)."""
-    return int(struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0])
 
 
 @pytest.mark.parametrize("piece", [1, 5, 64])
@@ -449,14 +448,16 @@ def test_the_rest_of_a_reply_in_pieces_is_slept_through_not_polled(monkeypatch: 
     reader = threading.get_ident()
     slept: list[float] = []
     real_sleep = time.sleep
+    has_head = threading.Event()  # the reader sleeps only once it has the header: then the rest may come
 
     def recorded(s: float) -> None:
         if threading.get_ident() == reader:  # the pty's pacing thread sleeps too
             slept.append(s)
+            has_head.set()
         real_sleep(s)
 
     monkeypatch.setattr(time, "sleep", recorded)
-    with _ScriptedPty([BURST_REPLY], 0, handover_at=4) as pty:  # the header and 2 bytes, then 45
+    with _ScriptedPty([BURST_REPLY], 0, handover_at=4, resume=has_head) as pty:  # header + 2 bytes, then 45
         transport = BNO055UART(pty.port_name, timeout_s=0.05)
         try:
             assert transport.read(0x07, 47) == BURST_REPLY[2:]
