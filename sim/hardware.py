@@ -10,7 +10,7 @@ buses. Each bus charges its clock speed and the Pi's per-transfer driver overhea
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -112,44 +112,45 @@ def _add_pwm(fake: FakeHardware) -> None:
     fake.bus.attach(WorldSyncedChip(FakeGeneralCall(servo, hbridge), world))  # SWRST on address 0x00
     fake.chips["pca9685_servo"] = servo
     fake.chips["pca9685_hbridge"] = hbridge
-    world.connect_hbridge(HBridgeDrives(hbridge, inv.hbridge_channels))
-    world.connect_servos(ServoPulses(servo, inv.pectoral_channels))
+    in1_in2 = [ch for pair in inv.hbridge_channels for ch in pair]  # IN1, IN2 of limb 0, then limb 1...
+    world.connect_hbridge(ChipOutputs(hbridge, in1_in2, _limb_drives))
+    world.connect_servos(ChipOutputs(servo, inv.pectoral_channels, _pulse_widths_s))
 
 
-class HBridgeDrives:
-    """The world's H-bridge source: each limb's drive, its IN1 duty minus its IN2 duty, worked out again
-    only when the chip's outputs changed (``FakePCA9685.duties`` keeps them between writes)."""
+class ChipOutputs:
+    """A world source read from a fake PCA9685's outputs: ``derive(chip, duties)`` of the duties of
+    ``channels``, worked out again only when the chip's outputs changed (``FakePCA9685.duties`` keeps
+    them, the same tuple, between writes; a write of any register, the prescaler's too, renews them)."""
 
-    def __init__(self, chip: FakePCA9685, pairs: Sequence[tuple[int, int]]) -> None:
-        self.chip = chip
-        self.channels = tuple(ch for pair in pairs for ch in pair)  # IN1, IN2 of limb 0, then limb 1...
-        self._duties: tuple[float, ...] | None = None
-        self._drives: tuple[float, ...] = ()
-
-    def __call__(self) -> tuple[float, ...]:
-        duties = self.chip.duties(self.channels)
-        if duties is not self._duties:
-            self._duties = duties
-            self._drives = tuple([duties[k] - duties[k + 1] for k in range(0, len(duties), 2)])
-        return self._drives
-
-
-class ServoPulses:
-    """The world's servo source: each pectoral's pulse width in seconds (its duty over the frequency),
-    worked out again only when the chip's outputs changed."""
-
-    def __init__(self, chip: FakePCA9685, channels: Sequence[int]) -> None:
+    def __init__(
+        self,
+        chip: FakePCA9685,
+        channels: Sequence[int],
+        derive: Callable[[FakePCA9685, tuple[float, ...]], tuple[float, ...]],
+    ) -> None:
         self.chip = chip
         self.channels = tuple(channels)
+        self._derive = derive
         self._duties: tuple[float, ...] | None = None
-        self._pulses: tuple[float, ...] = ()
+        self._values: tuple[float, ...] = ()
 
     def __call__(self) -> tuple[float, ...]:
         duties = self.chip.duties(self.channels)
         if duties is not self._duties:
             self._duties = duties
-            self._pulses = tuple([d / self.chip.frequency_hz() for d in duties])
-        return self._pulses
+            self._values = self._derive(self.chip, duties)
+        return self._values
+
+
+def _limb_drives(chip: FakePCA9685, duties: tuple[float, ...]) -> tuple[float, ...]:
+    """Each limb's drive from its (IN1, IN2) duties: IN1's minus IN2's."""
+    return tuple([duties[k] - duties[k + 1] for k in range(0, len(duties), 2)])
+
+
+def _pulse_widths_s(chip: FakePCA9685, duties: tuple[float, ...]) -> tuple[float, ...]:
+    """Each servo's pulse width in seconds: its duty over the PWM frequency."""
+    hz = chip.frequency_hz()
+    return tuple([d / hz for d in duties])
 
 
 def _add_adcs(fake: FakeHardware) -> None:
