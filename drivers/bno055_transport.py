@@ -185,18 +185,9 @@ class BNO055UART:
         self.retries = 0  # exchanges repeated because of overruns, timeouts or garbage
 
     def read(self, register: int, length: int, *, attempts: int | None = None) -> bytes:
-        frame = _read_frame(register, length)
         n = self.attempts if attempts is None else _check_attempts(attempts)
-        last = ""
-        for i in range(n):
-            if i:
-                self.retries += 1
-            self._send(frame)
-            try:
-                return self._read_reply(length)
-            except _Retry as exc:
-                last = str(exc)
-        raise ChipIOError(f"BNO055 UART: read {length} B at 0x{register:02X} failed {n} times, last: {last}")
+        frame = _read_frame(register, length)
+        return self._exchange(frame, lambda: self._read_reply(length), length, n, "read", register)
 
     def write(self, register: int, data: bytes, *, ack: bool = True) -> None:
         _check_span(register, len(data), UART_MAX_LENGTH)
@@ -206,25 +197,32 @@ class BNO055UART:
             self.serial.write(frame)
             self.serial.flush()
             return
-        n = self.attempts
-        last = ""
-        for i in range(n):
-            if i:
-                self.retries += 1
-            self._send(frame)
-            try:
-                return self._read_ack()
-            except _Retry as exc:
-                last = str(exc)
-        raise ChipIOError(
-            f"BNO055 UART: write {len(data)} B at 0x{register:02X} failed {n} times, last: {last}"
-        )
+        self._exchange(frame, self._read_ack, len(data), self.attempts, "write", register)
 
     def close(self) -> None:
         if self._owns_port:
             self.serial.close()
 
     # -- one exchange: send a frame, receive its reply --------------------------------------------------
+    def _exchange(
+        self, frame: bytes, parse: Callable[[], T], length: int, attempts: int, verb: str, register: int
+    ) -> T:
+        """Send ``frame`` and ``parse()`` its reply, up to ``attempts`` times while the reply calls for a
+        retry; the error (built only then) names the request (``verb`` ``length`` B at ``register``) and
+        the last reason."""
+        last = ""
+        for i in range(attempts):
+            if i:
+                self.retries += 1
+            self._send(frame)
+            try:
+                return parse()
+            except _Retry as exc:
+                last = str(exc)
+        raise ChipIOError(
+            f"BNO055 UART: {verb} {length} B at 0x{register:02X} failed {attempts} times, last: {last}"
+        )
+
     def _send(self, frame: bytes) -> None:
         port = self.serial
         port.reset_input_buffer()  # drop stale replies and garbage
